@@ -11,6 +11,7 @@ Plain code: every call takes the time as an argument.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .filters import VelocityFilter
@@ -30,9 +31,11 @@ class ServoParams:
     workspace_m: tuple[float, float] = (-0.05, 0.15)
     extrapolate_s: float = 0.02       # longest extrapolation of a command (2 periods at 100 Hz)
     velocity_filter_hz: float = 100.0  # corner of the velocity estimate from the encoder
+    workspace_decel_m_s2: float = 2.0  # the reference slows down into a workspace bound at this deceleration
 
     def validate(self, where: str = "servo") -> None:
-        for name in ("kp_N_m", "kd_Ns_m", "force_limit_N", "hold_force_limit_N", "v_max_m_s", "velocity_filter_hz"):
+        for name in ("kp_N_m", "kd_Ns_m", "force_limit_N", "hold_force_limit_N", "v_max_m_s", "velocity_filter_hz",
+                     "workspace_decel_m_s2"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{where}.{name} must be > 0, got {getattr(self, name)}")
         lo, hi = self.workspace_m
@@ -76,6 +79,19 @@ class ServoLaw:
         self.holding = True
         self._hold_x = None
 
+    def resume(self, x_meas_m: float) -> None:
+        """After a gap in the periods (a stalled process): start again from where the arm is.
+
+        The velocity filter assumes one period between samples, so it starts afresh (a jump over the gap would
+        read as a velocity spike and kick the motor), and the reference restarts at the measured position, from
+        where the rate limit takes it back to the command (or the hold re-captures the position).
+        """
+        self._vel = VelocityFilter(self.p.velocity_filter_hz, self.dt)
+        self._vel.step(x_meas_m)
+        self.v_est = 0.0
+        self.x_ref = x_meas_m
+        self._hold_x = None
+
     def step(self, t_s: float, x_meas_m: float) -> float:
         """One control period: measured position in, motor force (N) out."""
         p = self.p
@@ -101,16 +117,29 @@ class ServoLaw:
         elif target > hi:
             target, target_v, limits = hi, 0.0, limits | LIMIT_POSITION
         # rate-limited reference: commands faster than v_max never reach the motor
-        step_max = p.v_max_m_s * self.dt
+        # and near a workspace bound the reference's speed towards it is at most sqrt(2 a d): it slows down into
+        # the bound instead of stopping dead there, which a PD arm moving at v_max would overshoot by millimetres
         d = target - self.x_ref
-        if d > step_max:
-            self.x_ref += step_max
-            limits |= LIMIT_VELOCITY
-            target_v = min(target_v, p.v_max_m_s)
-        elif d < -step_max:
-            self.x_ref -= step_max
-            limits |= LIMIT_VELOCITY
-            target_v = max(target_v, -p.v_max_m_s)
+        if d > 0.0:
+            v_up = min(p.v_max_m_s, math.sqrt(2.0 * p.workspace_decel_m_s2 * max(0.0, hi - self.x_ref)))
+            if d > v_up * self.dt:
+                self.x_ref += v_up * self.dt
+                limits |= LIMIT_VELOCITY
+                # feed-forward: the command's own velocity, but never against the reference's motion (under a
+                # command oscillating faster than v_max it points the other way half the time and drove the arm
+                # at 2x v_max) and never above the reference's speed. Not +v_up itself: a command that jumps by a
+                # little more than one period's step would then kick the motor with kd x v_max for a period
+                target_v = 0.0 if target_v < 0.0 else (v_up if target_v > v_up else target_v)
+            else:
+                self.x_ref = target
+        elif d < 0.0:
+            v_dn = min(p.v_max_m_s, math.sqrt(2.0 * p.workspace_decel_m_s2 * max(0.0, self.x_ref - lo)))
+            if -d > v_dn * self.dt:
+                self.x_ref -= v_dn * self.dt
+                limits |= LIMIT_VELOCITY
+                target_v = 0.0 if target_v > 0.0 else (-v_dn if target_v < -v_dn else target_v)
+            else:
+                self.x_ref = target
         else:
             self.x_ref = target
         if target_v > p.v_max_m_s:
@@ -119,6 +148,23 @@ class ServoLaw:
             target_v = -p.v_max_m_s
         self.xd_ref = target_v
         f = p.kp_N_m * (self.x_ref - x_meas_m) + p.kd_Ns_m * (target_v - v)
+        # speed governor on the measured velocity: a rate-limited reference that reverses (a command oscillating
+        # faster than v_max) leaves the arm behind it, and a linear PD catching up would drive the arm past v_max.
+        # Along the motion the force is capped at G (v_max - |v|), G = 5 kd: no effect below v_max - f_lim / G
+        # (0.15 m/s by default), zero push at v_max, braking above it
+        g = 5.0 * p.kd_Ns_m
+        if v > 0.0:
+            cap = g * (p.v_max_m_s - v)
+            if f > cap:
+                f = cap
+                if cap < flim:
+                    limits |= LIMIT_VELOCITY
+        elif v < 0.0:
+            cap = g * (-p.v_max_m_s - v)
+            if f < cap:
+                f = cap
+                if cap > -flim:
+                    limits |= LIMIT_VELOCITY
         if f > flim:
             f, limits = flim, limits | LIMIT_FORCE
         elif f < -flim:

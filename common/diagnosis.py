@@ -1232,7 +1232,7 @@ class _Diagnoser:
         notes = [f"one rest position {X * 1e3:.3f} mm for all episodes; the force steps came at "
                  f"{xc.min() * 1e3:.3f} to {xc.max() * 1e3:.3f} mm (was the object still moving, or stuck, when "
                  "touched? the paper's force-step contact position assumes it is at rest)"]
-        return self._finish(current, "contact_position", f"contact_position", "contact_position",
+        return self._finish(current, "contact_position", "contact_position", "contact_position",
                             "one rest position", [], res, theta, pred, model, ns, {"contact_position_m": X},
                             {"contact_position_m": "m"}, [], 1, notes)
 

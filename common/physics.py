@@ -39,6 +39,12 @@ class ArmParams:
     damping_Ns_m: float = 2.0     # viscous friction of the arm
     load_N: float = 0.0           # constant load opposing +x (cable, gravity on an incline)
     force_limit_N: float = 40.0   # motor saturation (hardware)
+    # the drive's own watchdog (hardware, below the servo's): no motor command for drive_timeout_s -> torque off
+    # and the holding brake engages (viscous brake_Ns_m up to brake_force_N); the next command releases it.
+    # Only the simulated slave hardware uses these; a real driver configures its drive the same way (slave/hal.py)
+    drive_timeout_s: float = 0.02
+    brake_Ns_m: float = 800.0
+    brake_force_N: float = 60.0
 
     def validate(self, where: str = "arm") -> None:
         if self.mass_kg <= 0:
@@ -47,6 +53,9 @@ class ArmParams:
             raise ValueError(f"{where}.damping_Ns_m must be >= 0, got {self.damping_Ns_m}")
         if self.force_limit_N <= 0:
             raise ValueError(f"{where}.force_limit_N must be > 0, got {self.force_limit_N}")
+        for name in ("drive_timeout_s", "brake_Ns_m", "brake_force_N"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{where}.{name} must be > 0, got {getattr(self, name)}")
 
 
 class ArmEnvironmentPhysics:

@@ -385,3 +385,43 @@ def open_recorder(args, role: str, metadata: dict | None = None):
 def cpu_seconds() -> float:
     """CPU time (user + system) of this process so far."""
     return time.process_time()
+
+
+def stop_child(proc, conn, join_s: float = 2.0) -> None:
+    """Close a child process's pipe (it sees EOF and exits), wait ``join_s``, then kill it if it has not."""
+    if conn is not None:
+        try:
+            conn.close()
+        except OSError:
+            pass
+    if proc is not None:
+        proc.join(timeout=join_s)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=2.0)
+
+
+def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, who: str):
+    """``wire.decode(payload, kind)``, or ``None`` for a malformed message: counted in ``rejects`` (a
+    ``wire.RejectCounter``) and logged, at most once per key per second, as one line starting with ``who``."""
+    from . import wire
+
+    try:
+        return wire.decode(payload, kind)
+    except wire.WireError as e:
+        line = rejects.record(key, e, t_s)
+        if line:
+            log(f"{who}: {line}")
+        return None
+
+
+def ticks(loop: "PeriodicLoop", stop: "StopFlag"):
+    """``loop.start()``, then each tick's time until ``stop``; SIGUSR1 (``stop.reset_requested``, a benchmark
+    starting its measuring window) restarts the loop's statistics."""
+    loop.start()
+    while not stop:
+        t = loop.wait()
+        if stop.reset_requested:
+            stop.reset_requested = False
+            loop.reset_stats()
+        yield t

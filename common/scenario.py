@@ -40,6 +40,9 @@ class LinkParams:
     delay_s: float = 15.0        # one way, each direction
     cmd_rate_hz: float = 100.0   # master -> slave commands
     state_rate_hz: float = 100.0  # slave -> master state
+    # the longest round trip the master can answer: its tables of commands sent, of the virtual model's history
+    # and of the prediction history for the camera overlay hold this many seconds (memory = this x their rates)
+    max_round_trip_s: float = 200.0
 
 
 @dataclass
@@ -147,6 +150,8 @@ class Scenario:
             bad("correction", f"must be none, geometric, full or direct, got {self.correction!r}")
         if not (self.link.delay_s >= 0) or not math.isfinite(self.link.delay_s):
             bad("link.delay_s", f"must be >= 0, got {self.link.delay_s}")
+        if not (self.link.max_round_trip_s > 0) or not math.isfinite(self.link.max_round_trip_s):
+            bad("link.max_round_trip_s", f"must be > 0 s, got {self.link.max_round_trip_s}")
         for k in ("cmd_rate_hz", "state_rate_hz"):
             v = getattr(self.link, k)
             if not (0 < v <= 1.0 / self.dt_s + 1e-9):
@@ -299,3 +304,16 @@ def load(name_or_path: str = "paper", overrides: dict | None = None) -> Scenario
     data.setdefault("name", Path(name_or_path).stem)
     sc = _build(Scenario, data, "")
     return sc.validate()
+
+
+def load_for_node(node: str, robot: str, name_or_path: str, overrides: dict | None = None):
+    """A node's robot id and scenario, or ``None`` after one line ``teleop NODE: error: ...`` on stderr."""
+    import sys
+
+    from . import wire
+
+    try:
+        return wire.check_robot_id(robot), load(name_or_path, overrides)
+    except (ValueError, ScenarioError) as e:
+        print(f"teleop {node}: error: {e}", file=sys.stderr)
+        return None

@@ -163,7 +163,6 @@ def run(args) -> int:
             print(f"  model change at {c['t_s']:g} s -> {', '.join(c['terms'])}: force error "
                   f"{c['force_rms_error_before_N'] or float('nan'):.3f} N before, {c['force_rms_error_after_N'] or float('nan'):.3f} N after")
         if m.get("params"):
-            from .terms import Model
             print("  SALS estimate: " + ", ".join(f"{k} = {v:.4g}" for k, v in m["params"].items()))
             print("  truth:         " + ", ".join(f"{k} = {v:.4g}" for k, v in m["truth"].items()))
         print(f"  report: {out / 'index.html'}  (metrics.json, master.csv, slave.csv, aligned.csv)")

@@ -9,6 +9,7 @@ default), exactly the bytes a network would carry.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -72,7 +73,7 @@ def build(sc: Scenario):
     beliefs = Beliefs(arm=arm_belief, servo=sc.servo, model=ap_model, theta=ap_theta,
                       rest_position_m=sc.apriori.rest_position_m)
     master = MasterController(beliefs, dt, correction=sc.correction, cmd_rate_hz=sc.link.cmd_rate_hz,
-                              x0_m=sc.operator.home_m)
+                              x0_m=sc.operator.home_m, max_round_trip_s=sc.link.max_round_trip_s)
     operator = SimulatedOperator(sc.operator, dt, seed=sc.seed)
     return hw, slave, master, operator
 
@@ -80,6 +81,9 @@ def build(sc: Scenario):
 def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     dt = sc.dt_s
     n = int(round(sc.duration_s / dt))
+    if sc.link.max_round_trip_s < 2.0 * sc.link.delay_s + 10.0:
+        # lock-step: the delay is known exactly, so the master's tables hold the round trip whatever is configured
+        sc = dataclasses.replace(sc, link=dataclasses.replace(sc.link, max_round_trip_s=2.0 * sc.link.delay_s + 10.0))
     hw, slave, master, operator = build(sc)
     if eq1_sign != -1.0:
         master.vm.geo.sign = eq1_sign

@@ -60,6 +60,7 @@ class LinkStatus:
     params: int = 0
     slave_watchdog: str = "unknown"
     stale_states: int = 0       # duplicated or reordered states ignored (seq not above the last one)
+    unanswerable: int = 0       # states answering a command older than the table of commands sent keeps
 
 
 #: what the master learns from the slave, each marked stale while the slave is lost and until it comes again
@@ -76,7 +77,9 @@ class MasterController:
             raise ValueError(f"max_round_trip_s must be > 0, got {max_round_trip_s}")
         self.dt = dt_s
         self.correction = correction
-        self.vm = VirtualModel(beliefs, dt_s, correction, x0_m=x0_m, eq1_sign=eq1_sign)
+        self.max_round_trip_s = float(max_round_trip_s)
+        self.vm = VirtualModel(beliefs, dt_s, correction, x0_m=x0_m, eq1_sign=eq1_sign,
+                               max_round_trip_s=max_round_trip_s)
         self._cmd_every = max(1, int(round(1.0 / (cmd_rate_hz * dt_s))))
         self._tick = 0
         self.seq = -1
@@ -139,6 +142,8 @@ class MasterController:
             d.popleft()
         if d and d[0][0] == seq:
             return d[0][1]
+        if d and seq < d[0][0] and len(d) == d.maxlen:
+            self.link.unanswerable += 1  # the round trip is longer than max_round_trip_s
         return None
 
     # ---- messages from the slave ---------------------------------------------------

@@ -63,9 +63,8 @@ class MasterVision:
             self.first_correction_t_s = t_s
 
     def set_horizon(self, horizon_s: float) -> None:
-        """Frames come back one round trip late: keep predictions for longer than that."""
-        if horizon_s > self.history.horizon_s:
-            self.history.horizon_s = horizon_s
+        """Frames come back one round trip late: keep predictions for longer than that (memory: this x 200 Hz)."""
+        self.history.horizon_s = max(float(horizon_s), 4 * self.max_age_s)
 
     def on_state(self, msg: dict, t_answer_s: float | None) -> None:
         self.slave_now_s = float(msg["t"])

@@ -21,6 +21,8 @@ from __future__ import annotations
 import threading
 import time
 
+from common import rt
+
 __all__ = ["LiveDiagnosis", "diagnose_arrays"]
 
 MAX_CANDIDATES = 6
@@ -164,16 +166,7 @@ class LiveDiagnosis:
     def _kill_child(self) -> None:
         p, c = self._proc, self._conn
         self._proc = self._conn = None
-        if c is not None:
-            try:
-                c.close()
-            except OSError:
-                pass
-        if p is not None:
-            p.join(timeout=1.0)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=2.0)
+        rt.stop_child(p, c, join_s=1.0)
 
     def close(self) -> None:
         self._stop.set()

@@ -81,6 +81,10 @@ def add_arguments(p) -> None:
                    help="with --console: run the diagnosis every S s (default 5; 0: never)")
     p.add_argument("--diagnose-window", type=float, default=60.0, metavar="S",
                    help="with --console: diagnose the last S s of slave state received (default 60)")
+    p.add_argument("--max-round-trip", type=float, metavar="S",
+                   help="the longest round trip the master can answer (default: the scenario's "
+                        "link.max_round_trip_s, 200 s): the tables of commands sent, of the model's history and of "
+                        "the camera's prediction history hold S s each, so memory is S x their rates")
 
 
 def _overrides(args) -> dict:
@@ -91,6 +95,8 @@ def _overrides(args) -> dict:
         o["seed"] = args.seed
     if args.cmd_rate is not None:
         o["link.cmd_rate_hz"] = float(args.cmd_rate)
+    if args.max_round_trip is not None:
+        o["link.max_round_trip_s"] = float(args.max_round_trip)
     return o
 
 
@@ -99,12 +105,10 @@ def run(args) -> int:
 
     from common.simulation import MASTER_COLUMNS, _stiffness_of, build
 
-    try:
-        robot = wire.check_robot_id(args.robot)
-        sc = scenario_mod.load(args.scenario, _overrides(args))
-    except (ValueError, scenario_mod.ScenarioError) as e:
-        print(f"teleop master: error: {e}", file=sys.stderr)
+    loaded = scenario_mod.load_for_node("master", args.robot, args.scenario, _overrides(args))
+    if loaded is None:
         return 2
+    robot, sc = loaded
     _hw, _slave, master, operator = build(sc)
     model_msg = None
     if args.model:
@@ -137,7 +141,7 @@ def run(args) -> int:
 
         vw = VisionWorker(vm, mode=args.vision_worker, recorder=rec, topic=f"teleop/{robot}/overlay",
                           record_every=sc.camera.record_every, quality=sc.camera.quality,
-                          want_jpeg=args.console is not None, clock=clock,
+                          want_jpeg=args.console is not None, clock=clock, horizon_s=sc.link.max_round_trip_s,
                           log=lambda line: rt.log(f"master {robot}: {line}"))
     vision_hold = vw is not None and args.wait_for_vision is not None and args.wait_for_vision > 0
     scripted_start_s = operator.p.start_s
@@ -194,15 +198,11 @@ def run(args) -> int:
         model_seq = 0
         next_model_t = 0.0
         next_status_t = args.status_every if args.status_every > 0 else math.inf
+        warned_round_trip = False
         slave_seen_gone = False
-        encode, decode, WireError = wire.encode, wire.decode, wire.WireError
-        loop.start()
+        encode = wire.encode
         try:
-            while not stop:
-                t = loop.wait()
-                if stop.reset_requested:  # SIGUSR1: a benchmark starts its measuring window
-                    stop.reset_requested = False
-                    loop.reset_stats()
+            for t in rt.ticks(loop, stop):
                 # ---- the slave's liveliness first, then its messages ----
                 for _t, _k, up in slaves.drain():
                     if up and slave_seen_gone:
@@ -216,12 +216,8 @@ def run(args) -> int:
                 # ---- messages in ----
                 for t_rx, key, payload in inbox.drain():
                     kind = "state" if key == k_state else "params"
-                    try:
-                        msg = decode(payload, kind)
-                    except WireError as e:
-                        line = rejects.record(key, e, t)
-                        if line:
-                            rt.log(f"master {robot}: {line}")
+                    msg = rt.decode_or_count(payload, kind, key, rejects, t, f"master {robot}")
+                    if msg is None:
                         continue
                     if kind == "state":
                         counts["state_rx"] += 1
@@ -279,6 +275,11 @@ def run(args) -> int:
                     series.add(t, x_m, xd_m, vm.x_v, vm.virtual_force_N, f_felt, 1.0 if vm.in_contact else 0.0,
                                float(master.seq), operator.target_N, vm.geo.offset_m, vm.env_rest_m,
                                _stiffness_of(vm), math.nan if link.rtt_s is None else link.rtt_s)
+                if link.unanswerable and not warned_round_trip:
+                    warned_round_trip = True
+                    rt.log(f"master {robot}: t={t:.2f} s: the round trip is longer than --max-round-trip "
+                           f"{sc.link.max_round_trip_s:g} s: states answer commands no longer in the table, so the "
+                           f"model is not corrected from them (counted as unanswerable; raise --max-round-trip)")
                 if t >= next_status_t:
                     next_status_t += args.status_every
                     rt.log(_status(robot, t, master, x_m, rejects, loop.window_summary()))
@@ -305,7 +306,8 @@ def run(args) -> int:
         "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
-                 "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s},
+                 "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,
+                 "unanswerable": link.unanswerable, "max_round_trip_s": sc.link.max_round_trip_s},
         "params_used": vm.params_updates, "params_rejected": master.params_rejected,
         "contact_updates": vm.contact_updates, "slave_link": master.slave_link_summary(),
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
@@ -324,14 +326,16 @@ def run(args) -> int:
 
         d = Path(args.record)
         arrs = series.arrays()
-        np.savez_compressed(d / "master_log.npz", **arrs, sent_t=sent_t.arrays()["t"], dt_s=sc.dt_s,
-                            delay_s=sc.link.delay_s, correction=sc.correction, scenario=json.dumps(sc.name))
-        rt.write_json(d / "master_stats.json", summary)
+        # a full disk costs these files (one line each), never the exit status
+        rt.save_or_log("master", d / "master_log.npz", lambda path: np.savez_compressed(
+            path, **arrs, sent_t=sent_t.arrays()["t"], dt_s=sc.dt_s, delay_s=sc.link.delay_s,
+            correction=sc.correction, scenario=json.dumps(sc.name)))
+        rt.save_or_log("master", d / "master_stats.json", lambda path: rt.write_json(path, summary))
         if vw is not None:  # per-frame overlay errors, for the demo's overlay_error_px (fusion.summarise)
-            rt.write_json(d / "master_frames.json", {"frames": [r.as_json() for r in vw.records],
-                                                     "vision": vision_summary})
+            frames = {"frames": [r.as_json() for r in vw.records], "vision": vision_summary}
+            rt.save_or_log("master", d / "master_frames.json", lambda path: rt.write_json(path, frames))
     if args.stats:
-        rt.write_json(Path(args.stats), summary)
+        rt.save_or_log("master", Path(args.stats), lambda path: rt.write_json(path, summary))
     ls = summary["loop"]
     rtt = link.rtt_s
     rt.log(f"master {robot}: stopped at t={t:.1f} s ({summary['stopped_by']}); loop p50 {ls['p50_ms']} ms p99 "

@@ -14,7 +14,7 @@ force felt, and returns the handle's position and velocity.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -26,6 +26,7 @@ Plain code: time is an argument of every method.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -55,7 +56,7 @@ class GeometricCorrection:
     answering the command sent at ``t_answer_s`` (master clock: t_sent(k) +
     cmd_age). The history is trimmed to what can still be answered, so memory
     is bounded by round trip x loop rate (and by ``max_history`` entries,
-    200 s at 1 kHz, whatever happens on the link).
+    the longest round trip x the loop rate, whatever happens on the link).
     """
 
     def __init__(self, smoothing_s: float = 0.2, sign: float = -1.0, max_history: int = 200_000):
@@ -99,7 +100,7 @@ class VirtualModel:
     """Virtual arm + virtual environment, with the corrections switched by mode."""
 
     def __init__(self, beliefs: Beliefs, dt_s: float, correction: str = "full", *, x0_m: float = 0.0,
-                 eq1_sign: float = -1.0):
+                 eq1_sign: float = -1.0, max_round_trip_s: float = 200.0):
         if correction not in CORRECTIONS:
             raise ValueError(f"correction must be one of {', '.join(CORRECTIONS)}, got {correction!r}")
         self.correction = correction
@@ -111,7 +112,7 @@ class VirtualModel:
         self.env_rest_m = beliefs.rest_position_m  # in slave coordinates
         self.physics = ArmEnvironmentPhysics(beliefs.arm, beliefs.model, beliefs.theta, beliefs.rest_position_m,
                                              x0_m=x0_m, dt_sub_s=5e-4)
-        self.geo = GeometricCorrection(sign=eq1_sign)
+        self.geo = GeometricCorrection(sign=eq1_sign, max_history=int(math.ceil(max_round_trip_s / dt_s)) + 1)
         self.params_updates = 0
         self.contact_updates = 0
         self._motor = 0.0

@@ -45,7 +45,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common import wire
+from common import rt, wire
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -229,10 +229,12 @@ class VisionWorker:
                                  max_age_s=max_age_s, quality=quality, want_jpeg=want_jpeg,
                                  record_every=max(1, int(record_every)) if recorder is not None else 0)
         self._positions: deque = deque()
-        # what the loop hands over between two frames; bounded (the prediction history's span at 200 Hz, then the
-        # state rate x 100 s) for a master that never gets a frame, and a child that is slow for a while
+        # what the loop hands over between two frames, bounded for a master that never gets a frame and a child
+        # that is slow for a while: snapshots over the prediction history's span (the longest round trip) at
+        # 200 Hz, which is what the child keeps anyway; states only for the slave-clock mapping, which uses the
+        # newest 21 (vision.SlaveClockMap): 1 s of them at the highest state rate, 1 kHz
         self._snaps: deque = deque(maxlen=int(horizon_s * 200) + 1)
-        self._states: deque = deque(maxlen=100_000)
+        self._states: deque = deque(maxlen=1000)
         self._last_snap_t = -math.inf
         self._cond = threading.Condition()
         self._slot: tuple | None = None
@@ -329,16 +331,7 @@ class VisionWorker:
             self._base = dict(self.counters)
         p, c = self._proc, self._conn
         self._proc = self._conn = None
-        if c is not None:
-            try:
-                c.close()
-            except OSError:
-                pass
-        if p is not None:
-            p.join(timeout=2.0)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=2.0)
+        rt.stop_child(p, c)
 
     def _say(self, line: str) -> None:
         if self._log is not None:

@@ -174,12 +174,10 @@ def run(args) -> int:
     from slave.hal import Lifecycle
     from slave.simulated import SimulatedHardware  # the default back-end
 
-    try:
-        robot = wire.check_robot_id(args.robot)
-        sc = scenario_mod.load(args.scenario, _overrides(args))
-    except (ValueError, scenario_mod.ScenarioError) as e:
-        print(f"teleop slave: error: {e}", file=sys.stderr)
+    loaded = scenario_mod.load_for_node("slave", args.robot, args.scenario, _overrides(args))
+    if loaded is None:
         return 2
+    robot, sc = loaded
     if sc.link.state_rate_hz > 1000.0:
         print("teleop slave: error: --state-rate must be at most 1000 Hz", file=sys.stderr)
         return 2
@@ -229,15 +227,11 @@ def run(args) -> int:
         next_state_t = 0.0
         next_status_t = args.status_every if args.status_every > 0 else math.inf
         master_seen_gone = False
-        encode, decode, WireError = wire.encode, wire.decode, wire.WireError
+        who = f"slave {robot}"
+        encode = wire.encode
         t = 0.0
-        loop.start()
         try:
-            while not stop:
-                t = loop.wait()
-                if stop.reset_requested:  # SIGUSR1: a benchmark starts its measuring window
-                    stop.reset_requested = False
-                    loop.reset_stats()
+            for t in rt.ticks(loop, stop):
                 # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
                 for _t, _k, up in masters.drain():
                     if up and master_seen_gone:
@@ -250,22 +244,14 @@ def run(args) -> int:
                 # ---- messages in (arrival time t_rx on the node clock) ----
                 for t_rx, key, payload in inbox.drain():
                     if key == k_cmd:
-                        try:
-                            msg = decode(payload, "cmd")
-                        except WireError as e:
-                            line = rejects.record(key, e, t)
-                            if line:
-                                rt.log(f"slave {robot}: {line}")
+                        msg = rt.decode_or_count(payload, "cmd", key, rejects, t, who)
+                        if msg is None:
                             continue
                         counts["cmd_rx"] += 1
                         slave.on_command(t_rx, msg)
                     else:
-                        try:
-                            msg = decode(payload, "model")
-                        except WireError as e:
-                            line = rejects.record(key, e, t)
-                            if line:
-                                rt.log(f"slave {robot}: {line}")
+                        msg = rt.decode_or_count(payload, "model", key, rejects, t, who)
+                        if msg is None:
                             continue
                         counts["model_rx"] += 1
                         before = slave.model_id
@@ -340,6 +326,7 @@ def run(args) -> int:
         "late_commands": slave.late_commands, "transit_rebases": slave.transit_rebases,
         "contact_episodes": slave.contact.episodes, "sals_samples": slave.sals_samples,
         "sensor_faults": slave.sensor_faults, "force_saturated": slave.saturated, "force_outliers": slave.outliers,
+        "servo_gaps": slave.gaps, "drive_trips": getattr(hw, "drive_trips", None),
         "final_params": final_by_name, "final_params_valid": bool(final["valid"]), "sals_reason": slave.sals.reason or "",
         "truth": hw.truth() if hasattr(hw, "truth") else {}, "hardware_state": hw.state.value,
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,

@@ -127,6 +127,8 @@ class SlaveController:
         self.saturated = 0
         self.outliers = 0
         self._recent_f: deque = deque(maxlen=5)
+        self._last_step_t: float | None = None
+        self.gaps = 0  # periods skipped (the process stalled past the loop's catch-up): filters started afresh
 
     # ---- model ----------------------------------------------------------------
     def set_model(self, model: Model, model_id: int) -> None:
@@ -216,6 +218,17 @@ class SlaveController:
         """One servo period: reading in, motor force (N) out."""
         x = reading.position_m
         f_raw = reading.force_N
+        last_t = self._last_step_t
+        self._last_step_t = t_s
+        if last_t is not None and t_s - last_t > 2.5 * self.dt and math.isfinite(x) and math.isfinite(f_raw):
+            # the loop skipped periods (a stall longer than its catch-up): every fixed-period filter would read
+            # the jump over the gap as a velocity or acceleration spike, so they start again from this sample,
+            # the servo from the arm's position, and SALS waits for the filters to settle again
+            self.gaps += 1
+            self.servo.resume(x)
+            self.filter.reset(x, f_raw - self.contact.tare_N)
+            self._pipe.clear()
+            self._run = -self._settle_n - self._lag_n
         if not (math.isfinite(x) and math.isfinite(f_raw)):
             # a broken reading never reaches the servo, the detector or SALS: hold on the last good one
             self.sensor_faults += 1

@@ -48,6 +48,10 @@ class SimulatedHardware(LifecycleMixin):
         self._noise_i = 0
         self._t: float | None = None
         self._motor = 0.0
+        self._arm = arm
+        self._t_write: float | None = None  # when the servo last wrote a motor command
+        self.braked = False                  # the drive's watchdog tripped: torque off, brake on
+        self.drive_trips = 0
         self.camera = camera
         self.state = Lifecycle.UNCONFIGURED
 
@@ -60,7 +64,10 @@ class SimulatedHardware(LifecycleMixin):
             self._t = t_s
         dt = t_s - self._t
         if dt > 0:
-            self.physics.advance(dt, self._motor if self.state is Lifecycle.ACTIVE else 0.0)
+            if self.state is not Lifecycle.ACTIVE or self._t_write is None:
+                self.physics.advance(dt, 0.0)
+            else:
+                self._advance_driven(t_s)
             self._t = t_s
         p = self.physics
         s = self.sensors
@@ -78,14 +85,45 @@ class SimulatedHardware(LifecycleMixin):
         f = r if f > r else (-r if f < -r else f)
         return SensorReading(t_s, x, f)
 
+    def _advance_driven(self, t_s: float) -> None:
+        """Advance to t_s with the last motor command, as a drive with its own watchdog applies it.
+
+        The command holds until ``drive_timeout_s`` after it was written; past that (the servo process stalled
+        or died) the drive switches the torque off and the holding brake engages: a viscous brake, limited to
+        ``brake_force_N``, applied in 1 ms steps. Without it a stalled servo would leave the arm pushed by its
+        last command for as long as the stall lasts (hundreds of mm in a 0.4 s stall while moving).
+        """
+        a = self._arm
+        t_off = self._t_write + a.drive_timeout_s
+        t0 = self._t
+        if t_s <= t_off:
+            self.physics.advance(t_s - t0, self._motor)
+            return
+        if t_off > t0:
+            self.physics.advance(t_off - t0, self._motor)
+            t0 = t_off
+        if not self.braked:
+            self.braked = True
+            self.drive_trips += 1
+        p = self.physics
+        while t0 < t_s - 1e-12:
+            h = min(1e-3, t_s - t0)
+            fb = -a.brake_Ns_m * p.v_a
+            fb = a.brake_force_N if fb > a.brake_force_N else (-a.brake_force_N if fb < -a.brake_force_N else fb)
+            p.advance(h, fb)
+            t0 += h
+
     def write(self, t_s: float, motor_N: float) -> None:
         self._require_active()
         if not math.isfinite(motor_N):
             raise ValueError(f"motor force must be finite, got {motor_N}")
         self._motor = motor_N
+        self._t_write = t_s
+        self.braked = False
 
     def deactivate(self) -> None:
         self._motor = 0.0
+        self._t_write = None
         super().deactivate()
 
     def capture(self, t_s: float) -> CameraFrame | None:

@@ -40,16 +40,29 @@ def robot_id(tag: str) -> str:
 
 
 class Proc:
-    """A ``teleop`` subcommand in its own process, output to a log file."""
+    """A ``teleop`` subcommand in its own process, output to a log file.
 
-    def __init__(self, role: str, args: list[str], log_dir: Path, prefix: list[str] | None = None, name: str = ""):
+    ``stdin_pipe``: a text pipe to its standard input (netem's ``--control -``);
+    otherwise /dev/null. ``prefix``: what runs the command (``ip netns exec NS``).
+    """
+
+    poll_s = 0.05  # how often wait_for reads the log
+
+    def __init__(self, role: str, args: list[str], log_dir: Path, prefix: list[str] | None = None, name: str = "",
+                 stdin_pipe: bool = False):
         self.role = role
         self.name = name or role
         self.log_path = Path(log_dir) / f"{self.name}.log"
         self._log = open(self.log_path, "w")
         argv = [sys.executable, "-m", "common.cli", role, *args]
         self.proc = subprocess.Popen((prefix or []) + argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                     stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL, text=True,
+                                     cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.t_start = time.monotonic()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
 
     def text(self) -> str:
         try:
@@ -57,23 +70,33 @@ class Proc:
         except OSError:
             return ""
 
-    def wait_for(self, text: str, timeout_s: float = 20.0) -> None:
+    def lines(self, contains: str = "") -> list[str]:
+        return [ln for ln in self.text().splitlines() if contains in ln]
+
+    def wait_for(self, text: str, timeout_s: float = 20.0) -> float:
+        """Until ``text`` is in the log; returns the test-clock time it was first seen."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             if text in self.text():
-                return
+                return time.monotonic()
             if self.proc.poll() is not None:
-                raise AssertionError(f"{self.name} exited ({self.proc.returncode}) before '{text}':\n{self.text()[-3000:]}")
-            time.sleep(0.05)
+                raise AssertionError(f"{self.name} exited ({self.proc.returncode}) before '{text}':\n"
+                                     f"{self.text()[-3000:]}")
+            time.sleep(self.poll_s)
         raise AssertionError(f"{self.name}: no '{text}' after {timeout_s} s:\n{self.text()[-3000:]}")
 
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
     def interrupt(self, timeout_s: float = 15.0) -> int:
+        """SIGINT (after SIGCONT, should the test have stopped it); its exit status."""
         if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
             self.proc.send_signal(signal.SIGINT)
         try:
             return self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
+            self.kill()
             raise AssertionError(f"{self.name} did not stop on SIGINT:\n{self.text()[-3000:]}")
 
     def kill(self) -> None:
@@ -83,8 +106,12 @@ class Proc:
                 self.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:  # pragma: no cover
                 pass
-        if not self._log.closed:
-            self._log.close()
+        for f in (self._log, self.proc.stdin):
+            try:
+                if f is not None and not f.closed:
+                    f.close()
+            except OSError:
+                pass
 
 
 @contextmanager

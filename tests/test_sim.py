@@ -1,7 +1,6 @@
 """`teleop sim`: the paper's claims at 15 s one way, determinism, scenario checking."""
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest

@@ -1,5 +1,6 @@
 """Slave side core: HAL lifecycle, safety limits, watchdog, contact detection."""
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -101,9 +102,35 @@ def test_too_fast_commands_are_rate_limited_and_force_is_always_limited():
     f = law.step(0.0, 0.0)
     assert law.x_ref == pytest.approx(0.2 * DT)
     assert law.limits & LIMIT_VELOCITY
-    law2 = ServoLaw(ServoParams(v_max_m_s=100.0), DT)
+    law2 = ServoLaw(ServoParams(v_max_m_s=100.0, workspace_decel_m_s2=1e9), DT)  # no rate limit at all
     law2.set_command(0.0, 0.1, 0.0)
     assert abs(law2.step(0.0, 0.0)) <= 30.0 and law2.limits & LIMIT_FORCE
+
+
+def test_the_reference_slows_down_into_a_workspace_bound_and_the_governor_caps_the_arms_speed():
+    p = ServoParams(v_max_m_s=0.25, workspace_decel_m_s2=2.0, workspace_m=(-0.05, 0.15))
+    law = ServoLaw(p, DT)
+    law.set_command(0.0, 1.0, 0.0)  # far beyond the upper bound
+    x = 0.0
+    speeds = []
+    for k in range(2000):  # a perfect arm: it is where the reference is
+        law.step(k * DT, x)
+        speeds.append((law.x_ref - x) / DT)
+        x = law.x_ref
+    assert x == pytest.approx(0.15)  # reached the bound, not beyond
+    assert max(speeds) == pytest.approx(0.25)
+    # within d of the bound the reference moves at most sqrt(2 a d)
+    law = ServoLaw(p, DT)
+    law.set_command(0.0, 1.0, 0.0)
+    law.resume(0.149)  # the reference restarts at the arm, 1 mm from the bound
+    law.step(0.0, 0.149)
+    assert 0.0 < (law.x_ref - 0.149) / DT <= (2 * 2.0 * 0.001) ** 0.5 + 1e-9  # 0.089 m/s, not 0.25
+    # the governor: an arm moving at 0.3 m/s (above v_max) gets no push along its motion, only braking
+    law = ServoLaw(p, DT)
+    law.set_command(0.0, 0.1, 0.3)
+    for k in range(50):  # the velocity filter sees the arm moving at 0.3 m/s
+        f = law.step(k * DT, 0.3 * k * DT)
+    assert law.v_est > 0.25 and f < 0.0 and law.limits & LIMIT_VELOCITY
 
 
 def _slave():
@@ -238,3 +265,47 @@ def test_force_spikes_and_saturation_do_not_spoil_sals_or_move_the_object():
     cp = cp[~np.isnan(cp)]
     assert np.all(np.abs(cp - 0.05) < 2e-4)  # spikes in free motion never relocated the object
     assert np.all(np.isfinite(r.slave["f"])) and np.all(np.isfinite(r.master["f_v"]))
+
+
+def test_the_simulated_drive_switches_the_torque_off_and_brakes_when_the_servo_stops_writing():
+    from common import scenario as scenario_mod
+    from common.simulation import build
+
+    hw, _, _, _ = build(scenario_mod.load("paper"))
+    hw.configure()
+    hw.activate()
+    hw.read(0.0)
+    hw.write(0.0, 20.0)  # then nothing for 0.4 s: a stalled servo process
+    hw.read(0.4)
+    # 20 N on the 1 kg arm for the whole 0.4 s would be ~1.5 m; the drive cut it 20 ms in and the brake held
+    assert hw.braked and hw.drive_trips == 1
+    assert abs(hw.physics.x_a) < 0.01 and abs(hw.physics.v_a) < 0.01, (hw.physics.x_a, hw.physics.v_a)
+    hw.write(0.4, 0.0)  # the next command releases it
+    assert not hw.braked
+
+
+def test_after_skipped_periods_the_servo_starts_again_from_the_arm_without_a_kick():
+    """A 0.382 s gap in the loop while tracking: the jump must not read as a velocity spike."""
+    from common import scenario as scenario_mod
+    from common.simulation import build
+
+    hw, slave, _, _ = build(scenario_mod.load("paper"))
+    hw.configure()
+    hw.activate()
+    seq, k, t, after = 0, 0, 0.0, []
+    while t < 2.0:
+        if k % 10 == 0:
+            slave.on_command(t, {"seq": seq, "t": t, "x_m": 0.02 + 0.03 * math.sin(math.pi * t),
+                                 "xd_m": 0.03 * math.pi * math.cos(math.pi * t)})
+            seq += 1
+        r = hw.read(t)
+        f = slave.step(t, r)
+        hw.write(t, f)
+        if t >= 1.382:
+            after.append(abs(f))
+        k += 1
+        t = k * DT + (0.382 if k * DT >= 1.0 else 0.0)
+    assert slave.gaps == 1 and hw.drive_trips == 1
+    # without the restart the first periods after the gap saturate the motor (30 N); with it a few N
+    assert max(after[:5]) < 10.0, after[:5]
+    assert slave.watchdog == "ok"
