@@ -22,6 +22,7 @@ Not part of ``make test`` (20 minutes with the defaults)::
     .venv/bin/python bench/bench_memory.py                       # 30 s and 60 s, 10 minutes each
     .venv/bin/python bench/bench_memory.py --delays 30 --minutes 3
     .venv/bin/python bench/bench_memory.py --record              # also with --record on every node
+    .venv/bin/python bench/bench_memory.py --delays 30 --record --record-chunk-s 1e9   # series all in memory
     .venv/bin/python bench/bench_memory.py --delays 5 --minutes 4 --master-arg=--no-vision   # attribute growth
 """
 
@@ -73,7 +74,7 @@ def slope_mib_per_h(ts: list[float], ys_kib: list[float]) -> float | None:
 
 
 def run_delay(delay_s: float, minutes: float, sample_s: float, src: Path, record: bool,
-              master_args: list[str] = ()) -> dict:
+              master_args: list[str] = (), chunk_s: float | None = None) -> dict:
     wd = Path(tempfile.mkdtemp(prefix=f"teleop-bench-memory-{delay_s:g}s-"))
     pa, pb = free_ports(2)
     ep_a, ep_b = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
@@ -81,12 +82,14 @@ def run_delay(delay_s: float, minutes: float, sample_s: float, src: Path, record
     run_s = minutes * 60.0
     backstop = f"{run_s + 120:g}"
     rec = ["--record", str(wd / "rec")] if record else []
+    chunk = ["--record-chunk-s", f"{chunk_s:g}"] if record and chunk_s is not None else []
     argv = {
-        "slave": ["slave", "--robot", robot, "--listen", ep_a, "--duration", backstop, "--status-every", "10"],
+        "slave": ["slave", "--robot", robot, "--listen", ep_a, "--duration", backstop, "--status-every", "10",
+                  *chunk],
         "netem": ["netem", "--robot", robot, "--slave-connect", ep_a, "--master-listen", ep_b, "--delay",
                   f"{delay_s:g}", "--duration", backstop, "--status-every", "10"],
         "master": ["master", "--robot", robot, "--connect", ep_b, "--duration", backstop, "--status-every", "10",
-                   *master_args],
+                   *chunk, *master_args],
     }
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
@@ -176,6 +179,9 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=10.0, help="wall time per delay (default 10)")
     ap.add_argument("--sample-s", type=float, default=5.0, help="RSS sampling period (default 5 s)")
     ap.add_argument("--record", action="store_true", help="run every node with --record too")
+    ap.add_argument("--record-chunk-s", type=float, metavar="S",
+                    help="with --record: the slave's and master's --record-chunk-s (default theirs, 60; a huge value "
+                         "keeps the whole series in memory, as before the spill existed)")
     ap.add_argument("--master-arg", action="append", default=[], metavar="ARG",
                     help="an extra argument for the master (repeatable), e.g. --master-arg=--no-vision")
     a = ap.parse_args()
@@ -183,7 +189,7 @@ def main() -> None:
     try:
         emit({"bench": "memory", "scenario": "machine", **machine(), "source_snapshot": str(src)})
         for d in a.delays:
-            emit(run_delay(d, a.minutes, a.sample_s, src, a.record, a.master_arg))
+            emit(run_delay(d, a.minutes, a.sample_s, src, a.record, a.master_arg, a.record_chunk_s))
     finally:
         shutil.rmtree(src, ignore_errors=True)
 

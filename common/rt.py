@@ -49,6 +49,8 @@ import time
 from array import array
 from pathlib import Path
 
+from .series import SeriesLog  # noqa: F401  (the nodes use rt.SeriesLog)
+
 __all__ = ["PeriodicLoop", "LatenessStats", "prepare_process", "bare_loop", "busy_loop"]
 
 _HIST_US = 20_000  # 1 µs bins up to 20 ms; later wake-ups are kept exactly
@@ -306,36 +308,15 @@ def log(line: str) -> None:
     sys.stderr.flush()
 
 
-class SeriesLog:
-    """Columns of float64 appended row by row (``array('d')``, 8 bytes a value).
-
-    ``add(c0, c1, ...)`` in column order; :meth:`arrays` returns numpy arrays.
-    """
-
-    def __init__(self, columns) -> None:
-        self.columns = tuple(columns)
-        self._cols = [array("d") for _ in self.columns]
-        self._appends = [c.append for c in self._cols]
-
-    def add(self, *values: float) -> None:
-        for app, v in zip(self._appends, values):
-            app(v)
-
-    def __len__(self) -> int:
-        return len(self._cols[0]) if self._cols else 0
-
-    def arrays(self) -> dict:
-        import numpy as np
-
-        return {name: np.frombuffer(col, dtype=np.float64).copy() for name, col in zip(self.columns, self._cols)}
-
-
 def add_common_node_arguments(p, *, role: str) -> None:
     """Flags every node (slave, master) shares."""
     p.add_argument("--robot", default="r1", help="robot id, the key prefix teleop/<robot>/... (default r1)")
     p.add_argument("--record", metavar="DIR",
                    help=f"record what the node sends and receives to DIR/{role}.mcap (one channel per key) and "
                         f"write DIR/{role}_log.npz (the 1 kHz series metrics use) and DIR/{role}_stats.json at exit")
+    p.add_argument("--record-chunk-s", type=float, default=60.0, metavar="S",
+                   help=f"with --record: keep at most S s of the 1 kHz series in memory; older ones wait in "
+                        f"DIR/{role}_log.spill/ until the npz is written at exit (default 60)")
     p.add_argument("--duration", type=float, metavar="S", help="run S seconds, then stop cleanly (default: until "
                    "SIGINT/SIGTERM)")
     p.add_argument("--stats", metavar="FILE", help="write a JSON summary (loop lateness, counters) to FILE at exit")
@@ -425,3 +406,13 @@ def ticks(loop: "PeriodicLoop", stop: "StopFlag"):
             stop.reset_requested = False
             loop.reset_stats()
         yield t
+
+
+def series_log(args, role: str, columns, rate_hz: float, suffix: str = "log"):
+    """The node's ``SeriesLog`` for ``--record DIR`` (None without it): chunks of ``--record-chunk-s`` spill to
+    ``DIR/<role>_<suffix>.spill/`` so memory stays bounded on runs of hours."""
+    if not args.record:
+        return None
+    rows = max(1, int(round(max(args.record_chunk_s, 1e-3) * rate_hz)))
+    return SeriesLog(columns, spill_dir=Path(args.record) / f"{role}_{suffix}.spill", chunk_rows=rows,
+                     log=lambda line: log(f"{role}: {line}"))

@@ -126,8 +126,8 @@ def run(args) -> int:
     clock = loop.now
     conf = config_from_args(args, default_connect=[DEFAULT_CONNECT])
     rec = rt.open_recorder(args, "master", metadata={"robot": robot, "scenario": sc.name, "correction": sc.correction})
-    series = rt.SeriesLog(MASTER_COLUMNS + ("rtt_s",)) if args.record else None
-    sent_t = rt.SeriesLog(("t",)) if args.record else None
+    series = rt.series_log(args, "master", MASTER_COLUMNS + ("rtt_s",), 1.0 / sc.dt_s)
+    sent_t = rt.series_log(args, "master", ("t",), sc.link.cmd_rate_hz, suffix="sent")
     rejects = wire.RejectCounter()
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
@@ -311,7 +311,8 @@ def run(args) -> int:
         "params_used": vm.params_updates, "params_rejected": master.params_rejected,
         "contact_updates": vm.contact_updates, "slave_link": master.slave_link_summary(),
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
-                                               "messages": rec.message_count},
+                                               "messages": rec.message_count, "series_failed": series.failed,
+                                               "series_dropped_rows": series.dropped},
         "vision": vision_summary,
         "console": None if console is None else {
             "url": console.url, "requests": console.requests_served, "model_requests": console.model_requests,
@@ -322,14 +323,14 @@ def run(args) -> int:
         rec.close()
         import json
 
-        import numpy as np
-
         d = Path(args.record)
-        arrs = series.arrays()
-        # a full disk costs these files (one line each), never the exit status
-        rt.save_or_log("master", d / "master_log.npz", lambda path: np.savez_compressed(
-            path, **arrs, sent_t=sent_t.arrays()["t"], dt_s=sc.dt_s, delay_s=sc.link.delay_s,
-            correction=sc.correction, scenario=json.dumps(sc.name)))
+        # a full disk costs these files (one line each), never the exit status; the series are written from
+        # their spill folders one column at a time
+        sent = sent_t.arrays()["t"]  # 100 Hz: small
+        sent_t.close()
+        rt.save_or_log("master", d / "master_log.npz", lambda path: series.save_npz(
+            path, sent_t=sent, dt_s=sc.dt_s, delay_s=sc.link.delay_s, correction=sc.correction,
+            scenario=json.dumps(sc.name)))
         rt.save_or_log("master", d / "master_stats.json", lambda path: rt.write_json(path, summary))
         if vw is not None:  # per-frame overlay errors, for the demo's overlay_error_px (fusion.summarise)
             frames = {"frames": [r.as_json() for r in vw.records], "vision": vision_summary}

@@ -194,7 +194,7 @@ def run(args) -> int:
     clock = loop.now
     conf = config_from_args(args, default_listen=[DEFAULT_LISTEN])
     rec = rt.open_recorder(args, "slave", metadata={"robot": robot, "scenario": sc.name, "seed": str(sc.seed)})
-    series = rt.SeriesLog(SLAVE_LOG_COLUMNS) if args.record else None
+    series = rt.series_log(args, "slave", SLAVE_LOG_COLUMNS, 1.0 / dt)
     rejects = wire.RejectCounter()
     counts = {"cmd_rx": 0, "model_rx": 0, "model_refused": 0, "states_sent": 0, "params_sent": 0, "master_restarts": 0,
               "frames_sent": 0}
@@ -330,20 +330,19 @@ def run(args) -> int:
         "final_params": final_by_name, "final_params_valid": bool(final["valid"]), "sals_reason": slave.sals.reason or "",
         "truth": hw.truth() if hasattr(hw, "truth") else {}, "hardware_state": hw.state.value,
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
-                                               "messages": rec.message_count},
+                                               "messages": rec.message_count, "series_failed": series.failed,
+                                               "series_dropped_rows": series.dropped},
     }
     if rec is not None:
         rec.close()
-        import numpy as np
-
         d = Path(args.record)
         # a full disk (or a vanished directory) costs the recording, never the exit status or the --stats file
-        rt.save_or_log("slave", d / "slave_log.npz", lambda path: np.savez_compressed(
-            path, **series.arrays(), final_params=json.dumps(final_by_name), final_params_valid=bool(final["valid"]),
+        rt.save_or_log("slave", d / "slave_log.npz", lambda path: series.save_npz(
+            path, final_params=json.dumps(final_by_name), final_params_valid=bool(final["valid"]),
             truth=json.dumps(summary["truth"]), dt_s=dt, window=sc.sals.window))
         rt.save_or_log("slave", d / "slave_stats.json", lambda path: rt.write_json(path, summary))
     if args.stats:
-        rt.write_json(Path(args.stats), summary)
+        rt.save_or_log("slave", Path(args.stats), lambda path: rt.write_json(path, summary))
     ls = summary["loop"]
     rt.log(f"slave {robot}: stopped at t={t:.1f} s ({summary['stopped_by']}), motor off (hardware "
            f"{summary['hardware_state']}); loop p50 {ls['p50_ms']} ms p99 {ls['p99_ms']} ms max {ls['max_ms']} ms, "
