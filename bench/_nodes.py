@@ -45,6 +45,8 @@ class Node:
         self.stats_path = workdir / f"{self.name}.json"
         self.log_path = workdir / f"{self.name}.log"
         self._log = open(self.log_path, "w")
+        if role in ("slave", "master") and "--record" not in args:
+            args = [*args, "--no-record"]  # the nodes record by default; the figures here are without, unless asked
         self.proc = subprocess.Popen([sys.executable, "-m", "common.cli", role, *args, "--stats", str(self.stats_path)],
                                      cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))

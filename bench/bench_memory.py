@@ -83,6 +83,8 @@ def run_delay(delay_s: float, minutes: float, sample_s: float, src: Path, record
     backstop = f"{run_s + 120:g}"
     rec = ["--record", str(wd / "rec")] if record else []
     chunk = ["--record-chunk-s", f"{chunk_s:g}"] if record and chunk_s is not None else []
+    if not record:
+        chunk = ["--no-record"]  # slave and master record by default
     argv = {
         "slave": ["slave", "--robot", robot, "--listen", ep_a, "--duration", backstop, "--status-every", "10",
                   *chunk],

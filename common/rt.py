@@ -313,7 +313,9 @@ def add_common_node_arguments(p, *, role: str) -> None:
     p.add_argument("--robot", default="r1", help="robot id, the key prefix teleop/<robot>/... (default r1)")
     p.add_argument("--record", metavar="DIR",
                    help=f"record what the node sends and receives to DIR/{role}.mcap (one channel per key) and "
-                        f"write DIR/{role}_log.npz (the 1 kHz series metrics use) and DIR/{role}_stats.json at exit")
+                        f"write DIR/{role}_log.npz (the 1 kHz series metrics use) and DIR/{role}_stats.json at exit "
+                        f"(default: runs/{role}-<robot>-<date>-<time>, under $TELEOP_RUNS_DIR if set)")
+    p.add_argument("--no-record", action="store_true", help="leave no recording of this run")
     p.add_argument("--record-chunk-s", type=float, default=60.0, metavar="S",
                    help=f"with --record: keep at most S s of the 1 kHz series in memory; older ones wait in "
                         f"DIR/{role}_log.spill/ until the npz is written at exit (default 60)")
@@ -354,13 +356,39 @@ def save_or_log(node: str, path: Path, save) -> bool:
 
 
 def open_recorder(args, role: str, metadata: dict | None = None):
-    if not args.record:
+    """The node's MCAP recorder, or None with ``--no-record``; sets ``args.record`` to the folder used.
+
+    Every run leaves a recording unless told not to: without ``--record DIR`` it goes to
+    ``runs/<role>-<robot>-<YYYYmmdd-HHMMSS>`` (``$TELEOP_RUNS_DIR`` instead of ``runs``). A default folder that
+    cannot be made costs the recording (one line), not the run; a ``--record DIR`` that cannot be made is an
+    error (exit 2).
+    """
+    if getattr(args, "no_record", False):
+        args.record = None
         return None
+    explicit = bool(args.record)
+    if not explicit:
+        import os
+
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        args.record = str(Path(os.environ.get("TELEOP_RUNS_DIR") or "runs") / f"{role}-{args.robot}-{stamp}")
     from common.recording import Recorder
 
     d = Path(args.record)
-    d.mkdir(parents=True, exist_ok=True)
-    return Recorder(d / f"{role}.mcap", node=role, clock="monotonic", metadata=metadata or {})
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        rec = Recorder(d / f"{role}.mcap", node=role, clock="monotonic", metadata=metadata or {})
+    except OSError as e:
+        reason = e.strerror or str(e)
+        if explicit:
+            print(f"teleop {role}: error: --record {d}: {reason}", file=sys.stderr)
+            raise SystemExit(2)
+        log(f"{role}: cannot record to {d}: {reason} (running without a recording; give --record DIR)")
+        args.record = None
+        return None
+    if not explicit:
+        log(f"{role}: recording to {d} (--no-record: none)")
+    return rec
 
 
 def cpu_seconds() -> float:

@@ -57,7 +57,8 @@ class Proc:
         argv = [sys.executable, "-m", "common.cli", role, *args]
         self.proc = subprocess.Popen((prefix or []) + argv, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL, text=True,
-                                     cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                     cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1",
+                                                        TELEOP_RUNS_DIR=str(Path(log_dir) / "runs")))
         self.t_start = time.monotonic()
 
     @property

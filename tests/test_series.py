@@ -1,4 +1,5 @@
-"""The 1 kHz series a node keeps for its report: bounded memory on long runs, readable after a kill.
+"""The 1 kHz series a node keeps for its report: bounded memory on long runs, readable after a kill;
+and every node run leaves a recording unless told not to.
 
 ``common.series.SeriesLog`` spills full chunks to a folder from a writer thread
 and writes the ``.npz`` column by column at exit; a node killed meanwhile
@@ -9,13 +10,16 @@ memory and never raised into the loop.
 
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
 
 from common.series import SeriesLog, read_spill
-from nodes_util import Proc, free_ports, processes, read_json, robot_id
+from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id
 
 COLS = ("t", "x", "f")
 
@@ -103,3 +107,36 @@ def test_a_slave_recording_for_seconds_spills_and_its_npz_is_continuous_and_a_ki
     assert not (tmp_path / "b" / "slave_log.npz").exists()
     r = read_spill(tmp_path / "b" / "slave_log.spill")
     assert len(r["t"]) >= 2000 and len(r["t"]) % 500 == 0 and np.allclose(np.diff(r["t"]), 1e-3, atol=1e-9)
+
+
+def test_a_node_run_without_record_still_leaves_a_recording_and_no_record_leaves_none(tmp_path):
+    runs = tmp_path / "runs"  # what Proc gives as TELEOP_RUNS_DIR
+    blocked = tmp_path / "blocked"
+    blocked.write_text("a file, so no folder can be made under it")
+    pa, pb, pc, pd = free_ports(4)
+    r1, r2 = robot_id("d1"), robot_id("d2")
+    common = ["--status-every", "0", "--duration", "1.5"]
+    with processes() as ps:
+        a = Proc("slave", ["--robot", r1, "--listen", f"tcp/127.0.0.1:{pa}", *common], tmp_path, name="a")
+        b = Proc("slave", ["--robot", r2, "--listen", f"tcp/127.0.0.1:{pb}", "--no-record", *common], tmp_path,
+                 name="b")
+        ps += [a, b]
+        assert a.proc.wait(timeout=30) == 0 and b.proc.wait(timeout=30) == 0
+        # an explicit --record that cannot be made: one line, exit 2
+        c = Proc("slave", ["--robot", r1, "--listen", f"tcp/127.0.0.1:{pc}", "--record", str(blocked / "x"), *common],
+                 tmp_path, name="c")
+        ps.append(c)
+        assert c.proc.wait(timeout=30) == 2
+    made = sorted(runs.glob(f"slave-{r1}-*"))
+    assert len(made) == 1, made
+    assert (made[0] / "slave.mcap").stat().st_size > 0 and (made[0] / "slave_log.npz").exists()
+    assert f"recording to {made[0]}" in a.text()
+    assert not list(runs.glob(f"slave-{r2}-*")) and "recording to" not in b.text()
+    err = [ln for ln in c.text().splitlines() if "error" in ln]
+    assert len(err) == 1 and "--record" in err[0] and "Not a directory" in err[0], c.text()[-500:]
+    # a default folder that cannot be made costs the recording, not the run
+    p = subprocess.run([sys.executable, "-m", "common.cli", "slave", "--robot", r2, "--listen",
+                        f"tcp/127.0.0.1:{pd}", *common], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, TELEOP_RUNS_DIR=str(blocked / "runs")))
+    assert p.returncode == 0, p.stderr[-800:]
+    assert "cannot record to" in p.stderr and "running without a recording" in p.stderr
