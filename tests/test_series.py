@@ -140,3 +140,20 @@ def test_a_node_run_without_record_still_leaves_a_recording_and_no_record_leaves
                        env=dict(os.environ, TELEOP_RUNS_DIR=str(blocked / "runs")))
     assert p.returncode == 0, p.stderr[-800:]
     assert "cannot record to" in p.stderr and "running without a recording" in p.stderr
+
+
+def test_teleop_export_series_writes_the_npz_or_a_killed_nodes_spill_folder_as_csv(tmp_path):
+    run = tmp_path / "run"
+    s = SeriesLog(COLS, spill_dir=run / "slave_log.spill", chunk_rows=400)
+    _fill(s, 1000)
+    s._flush()  # killed here: 2 whole chunks on disk, no npz
+    m = SeriesLog(COLS)
+    _fill(m, 300)
+    m.save_npz(run / "master_log.npz", dt_s=0.001, sent_t=np.arange(3.0))
+    p = subprocess.run([sys.executable, "-m", "common.cli", "export", str(run), "--series"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    slave = np.genfromtxt(run / "csv" / "slave_log.csv", delimiter=",", names=True)
+    master = np.genfromtxt(run / "csv" / "master_log.csv", delimiter=",", names=True)
+    assert len(slave) == 800 and np.allclose(slave["t"], np.arange(800) * 1e-3) and slave.dtype.names == COLS
+    assert len(master) == 300 and np.allclose(master["f"], -np.arange(300.0)) and master.dtype.names == COLS
