@@ -396,6 +396,35 @@ def cpu_seconds() -> float:
     return time.process_time()
 
 
+def child_setup(niceness: int) -> None:
+    """In a worker child process: ignore SIGINT (the parent stops it by closing the pipe) and yield the CPU to
+    the 1 kHz loops (``os.nice``)."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(niceness)
+    except OSError:
+        pass
+
+
+def serve_child(conn, handle) -> None:
+    """In a worker child process: ``conn.send(handle(job))`` for each job received, until EOF, ``None`` or a
+    broken pipe (the parent closed it or died)."""
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        try:
+            conn.send(handle(job))
+        except (BrokenPipeError, OSError):
+            return
+
+
 def stop_child(proc, conn, join_s: float = 2.0) -> None:
     """Close a child process's pipe (it sees EOF and exits), wait ``join_s``, then kill it if it has not."""
     if conn is not None:

@@ -42,6 +42,7 @@ class SeriesLog:
         self._log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self._chunks: list[Path] = []   # spilled (or being spilled) chunk files, in order
         self._lock = threading.Lock()    # _chunks and dropped change on both threads
+        self._serial = 0                 # number of the newest chunk file
         self.dropped = 0                 # rows not kept: the spill failed (a full disk)
         self.failed: str | None = None
         self._q: queue.Queue | None = None
@@ -79,7 +80,7 @@ class SeriesLog:
             self._thread = threading.Thread(target=self._writer, name="series-spill", daemon=True)
             self._thread.start()
         with self._lock:
-            self._serial = getattr(self, "_serial", 0) + 1
+            self._serial += 1
             path = self.spill_dir / f"{self._serial:06d}.f64"
             self._chunks.append(path)
         self._q.put((path, cols))

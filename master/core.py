@@ -142,8 +142,6 @@ class MasterController:
             d.popleft()
         if d and d[0][0] == seq:
             return d[0][1]
-        if d and seq < d[0][0] and len(d) == d.maxlen:
-            self.link.unanswerable += 1  # the round trip is longer than max_round_trip_s
         return None
 
     # ---- messages from the slave ---------------------------------------------------
@@ -172,6 +170,9 @@ class MasterController:
         k = int(msg["cmd_seq"])
         if k >= 0:
             ts = self.t_sent(k)
+            sent = self._sent
+            if ts is None and sent and k < sent[0][0] and len(sent) == sent.maxlen:
+                self.link.unanswerable += 1  # older than the table holds: the round trip exceeds max_round_trip_s
             if ts is not None:
                 age = float(msg["cmd_age_s"])
                 t_answer = ts + age

@@ -60,31 +60,17 @@ def diagnose_arrays(t, x, f, model_specs) -> dict:
     return out
 
 
-def _child(conn) -> None:  # pragma: no cover - runs in the child process
-    import os
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master stops us by closing the pipe
+def _diagnose_job(job) -> dict:
+    t, x, f, specs = job
     try:
-        os.nice(10)
-    except OSError:
-        pass
-    while True:
-        try:
-            job = conn.recv()
-        except (EOFError, OSError):
-            return
-        if job is None:
-            return
-        t, x, f, specs = job
-        try:
-            res = diagnose_arrays(t, x, f, specs)
-        except Exception as e:  # a bug in the analysis must not stop the console
-            res = {"error": f"{type(e).__name__}: {e}", "samples": len(t), "model": list(specs)}
-        try:
-            conn.send(res)
-        except (BrokenPipeError, OSError):
-            return
+        return diagnose_arrays(t, x, f, specs)
+    except Exception as e:  # a bug in the analysis must not stop the console
+        return {"error": f"{type(e).__name__}: {e}", "samples": len(t), "model": list(specs)}
+
+
+def _child(conn) -> None:  # pragma: no cover - runs in the child process
+    rt.child_setup(10)
+    rt.serve_child(conn, _diagnose_job)
 
 
 class LiveDiagnosis:

@@ -178,14 +178,7 @@ class VisionCore:
 
 
 def _child_main(conn, kwargs) -> None:  # pragma: no cover - runs in the child process
-    import os
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master stops us by closing the pipe
-    try:
-        os.nice(5)  # the 1 kHz loops come first when the cores are busy; frames then queue (the newest wins)
-    except OSError:
-        pass
+    rt.child_setup(5)  # the 1 kHz loops come first when the cores are busy; frames then queue (the newest wins)
     try:
         import cv2
 
@@ -194,17 +187,7 @@ def _child_main(conn, kwargs) -> None:  # pragma: no cover - runs in the child p
         pass
     core = VisionCore(**kwargs)
     conn.send("ready")
-    while True:
-        try:
-            job = conn.recv()
-        except (EOFError, OSError):
-            return
-        if job is None:
-            return
-        try:
-            conn.send(core.process(*job))
-        except (BrokenPipeError, OSError):
-            return
+    rt.serve_child(conn, lambda job: core.process(*job))
 
 
 class VisionWorker:

@@ -218,9 +218,10 @@ class SlaveController:
         """One servo period: reading in, motor force (N) out."""
         x = reading.position_m
         f_raw = reading.force_N
+        finite = math.isfinite(x) and math.isfinite(f_raw)
         last_t = self._last_step_t
         self._last_step_t = t_s
-        if last_t is not None and t_s - last_t > 2.5 * self.dt and math.isfinite(x) and math.isfinite(f_raw):
+        if finite and last_t is not None and t_s - last_t > 2.5 * self.dt:
             # the loop skipped periods (a stall longer than its catch-up): every fixed-period filter would read
             # the jump over the gap as a velocity or acceleration spike, so they start again from this sample,
             # the servo from the arm's position, and SALS waits for the filters to settle again
@@ -229,7 +230,7 @@ class SlaveController:
             self.filter.reset(x, f_raw - self.contact.tare_N)
             self._pipe.clear()
             self._run = -self._settle_n - self._lag_n
-        if not (math.isfinite(x) and math.isfinite(f_raw)):
+        if not finite:
             # a broken reading never reaches the servo, the detector or SALS: hold on the last good one
             self.sensor_faults += 1
             x, f_raw = self.x, self.f + self.contact.tare_N
