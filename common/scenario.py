@@ -95,6 +95,14 @@ class SlaveSection:
 
 
 @dataclass
+class MasterSection:
+    """The master's haptic safety layer (master/haptic_limit.py): what the operator's device may push."""
+
+    max_feedback_force_N: float = 12.0      # the device's continuous force (omega.3 class); see master/haptic_limit.py
+    max_feedback_rate_N_s: float = 12000.0  # full scale in one 1 kHz period
+
+
+@dataclass
 class Scenario:
     name: str = "paper"
     description: str = ""
@@ -111,6 +119,7 @@ class Scenario:
     contact: ContactParams = field(default_factory=ContactParams)
     sals: SalsParams = field(default_factory=SalsParams)
     slave: SlaveSection = field(default_factory=SlaveSection)
+    master: MasterSection = field(default_factory=MasterSection)
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
@@ -184,6 +193,10 @@ class Scenario:
             bad("camera", "quality must be 1..100 and record_every >= 1")
         if self.slave.watchdog_s <= 0:
             bad("slave.watchdog_s", f"must be > 0, got {self.slave.watchdog_s}")
+        if not self.master.max_feedback_force_N > 0:
+            bad("master.max_feedback_force_N", f"must be > 0 N, got {self.master.max_feedback_force_N}")
+        if not self.master.max_feedback_rate_N_s > 0:
+            bad("master.max_feedback_rate_N_s", f"must be > 0 N/s, got {self.master.max_feedback_rate_N_s}")
         for sect, obj in (("arm", self.arm), ("servo", self.servo), ("sensors", self.sensors),
                           ("contact", self.contact), ("sals", self.sals), ("operator", self.operator)):
             try:

@@ -27,7 +27,7 @@ from .physics import ArmParams
 from .scenario import Scenario
 
 MASTER_COLUMNS = ("t", "x_m", "xd_m", "x_v", "f_v", "f_reflected", "v_contact", "cmd_seq", "target_N", "geo_offset_m",
-                  "env_rest_m", "k_v")
+                  "env_rest_m", "k_v", "f_device")
 SLAVE_COLUMNS = ("t", "x", "f", "motor_N", "x_ref", "in_contact", "contact_position_m", "cmd_seq", "cmd_age_s",
                  "x_true", "f_true")
 
@@ -73,7 +73,9 @@ def build(sc: Scenario):
     beliefs = Beliefs(arm=arm_belief, servo=sc.servo, model=ap_model, theta=ap_theta,
                       rest_position_m=sc.apriori.rest_position_m)
     master = MasterController(beliefs, dt, correction=sc.correction, cmd_rate_hz=sc.link.cmd_rate_hz,
-                              x0_m=sc.operator.home_m, max_round_trip_s=sc.link.max_round_trip_s)
+                              x0_m=sc.operator.home_m, max_round_trip_s=sc.link.max_round_trip_s,
+                              max_feedback_force_N=sc.master.max_feedback_force_N,
+                              max_feedback_rate_N_s=sc.master.max_feedback_rate_N_s)
     operator = SimulatedOperator(sc.operator, dt, seed=sc.seed)
     return hw, slave, master, operator
 
@@ -159,7 +161,8 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
         mcols["xd_m"][i] = xd_m
         mcols["x_v"][i] = vm.x_v
         mcols["f_v"][i] = vm.virtual_force_N
-        mcols["f_reflected"][i] = f_felt
+        mcols["f_reflected"][i] = master.reflected_N  # the method's force, what the metrics compare
+        mcols["f_device"][i] = f_felt                 # after the haptic safety layer: what the hand feels
         mcols["v_contact"][i] = vm.in_contact
         mcols["cmd_seq"][i] = master.seq
         mcols["target_N"][i] = operator.target_N
@@ -225,6 +228,7 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
         s2m=dict(s2m.stats) if isinstance(s2m.stats, dict) else _stats_dict(s2m.stats),
         sals_reason=slave.sals.reason or "",
         model_changes=model_changes, final_model=list(slave.model.specs),
+        haptic=master.haptic.summary(), master_refusals=master.link.refused_states,
     )
     vinfo = {}
     if vision is not None:

@@ -243,6 +243,22 @@ def available_terms() -> list[str]:
     return sorted(_FACTORIES)
 
 
+#: the longest term spec accepted: what one wire string carries (common.wire.MAX_TERM_LEN, kept equal by a test)
+MAX_SPEC_LEN = 64
+
+#: plausible range of a friction term's characteristic speed (v_s, v_c), m/s. Below 1e-6 m/s (1 µm/s, the encoder's
+#: resolution per millisecond) tanh(ẋ/v) is a sign function the filters cannot resolve, and ẋ/v overflows float64 in
+#: exp(-(ẋ/v)²) for v ~ 1e-300 (issue 13, item 1: the slave raised inside SALS); above 10 m/s, 40x the arm's speed
+#: limit, the term is flat over every speed the arm reaches and cannot be identified.
+SPEED_RANGE_M_S = (1e-6, 10.0)
+
+
+def _check_speed(term_name: str, arg: str, v: float) -> None:
+    lo, hi = SPEED_RANGE_M_S
+    if not (lo <= v <= hi):
+        raise ValueError(f"{term_name}: {arg} must be in [{lo:g}, {hi:g}] m/s, got {v!r}")
+
+
 _SPEC_RE = re.compile(r"^\s*([a-z][a-z0-9_]*)\s*(?:\((.*)\))?\s*$")
 
 
@@ -250,6 +266,12 @@ def parse_spec(spec: str | Term) -> Term:
     """``"hunt_crossley(n=1.5)"`` -> Term. One-line ValueError on bad specs."""
     if isinstance(spec, Term):
         return spec
+    if not isinstance(spec, str):
+        raise ValueError(f"bad term spec {spec!r}: must be a string")
+    if len(spec) > MAX_SPEC_LEN:
+        # the wire carries at most MAX_SPEC_LEN characters per spec (common.wire.MAX_TERM_LEN): a longer one could
+        # be validated here and then fail to encode inside a node's loop (issue 13, item 8)
+        raise ValueError(f"bad term spec {spec[:20]!r}...: {len(spec)} characters, at most {MAX_SPEC_LEN}")
     m = _SPEC_RE.match(spec)
     if not m:
         raise ValueError(f"bad term spec {spec!r}: expected name or name(arg=value, ...)")
@@ -265,9 +287,12 @@ def parse_spec(spec: str | Term) -> Term:
                 raise ValueError(f"bad term spec {spec!r}: argument {part.strip()!r} is not name=value")
             k, v = part.split("=", 1)
             try:
-                kwargs[k.strip()] = float(v)
+                val = float(v)
             except ValueError:
                 raise ValueError(f"bad term spec {spec!r}: {k.strip()} must be a number, got {v.strip()!r}") from None
+            if not math.isfinite(val):  # nan compares False with every bound a factory checks (issue 13, item 1)
+                raise ValueError(f"bad term spec {spec!r}: {k.strip()} must be finite, got {v.strip()!r}")
+            kwargs[k.strip()] = val
     try:
         t = _FACTORIES[name](**kwargs)
     except TypeError as e:
@@ -335,6 +360,7 @@ def _coulomb(v_s: float = 0.002) -> Term:
     """Coulomb friction F_c·sign(ẋ), smoothed as tanh(ẋ/v_s)."""
     if v_s <= 0:
         raise ValueError("coulomb: v_s must be > 0")
+    _check_speed("coulomb", "v_s", v_s)
     return Term(
         name="coulomb", params=("coulomb",), units=("N",), symbols=(f"tanh(ẋ/{v_s:g})",),
         meaning="dry (Coulomb) friction of the object, opposing motion; shows at velocity reversals",
@@ -349,6 +375,8 @@ def _stribeck(v_s: float = 0.01, v_c: float = 0.002) -> Term:
     """Stribeck friction: extra static friction decaying with speed, exp(-(ẋ/v_s)²)·tanh(ẋ/v_c)."""
     if v_s <= 0 or v_c <= 0:
         raise ValueError("stribeck: v_s and v_c must be > 0")
+    _check_speed("stribeck", "v_s", v_s)
+    _check_speed("stribeck", "v_c", v_c)
     return Term(
         name="stribeck", params=("stribeck",), units=("N",), symbols=(f"exp(-(ẋ/{v_s:g})²)·tanh(ẋ/{v_c:g})",),
         meaning="static friction above the Coulomb level that fades with speed (Stribeck effect)",

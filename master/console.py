@@ -36,12 +36,14 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import threading
 import time
 from collections import deque
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+from common import semantic
 from common import terms as T
 
 from .vision import PredictionHistory
@@ -232,6 +234,16 @@ class Console:
             daemon_threads = True
             allow_reuse_address = True
 
+            def handle_error(self, request, client_address):
+                # a client that resets or drops its connection is ordinary on a network: counted, no traceback on
+                # the node's stderr (issue 13, item 16); anything else: one line
+                exc = sys.exc_info()[1]
+                console.client_errors += 1
+                if not isinstance(exc, (ConnectionError, TimeoutError)) and console._log is not None:
+                    console._log(f"console: request from {client_address[0]} failed: {type(exc).__name__}: {exc}")
+
+        console = self
+        self.client_errors = 0
         self.server = _Server((bind, int(port)), handler)
         self.port = self.server.server_address[1]
         host = f"[{bind}]" if ":" in bind else bind
@@ -474,7 +486,7 @@ class Console:
         try:
             if "terms" in body:
                 terms = [str(s) for s in body["terms"]]
-                T.Model(terms)
+                semantic.checked_model(terms)  # what can go on the wire: <= 16 terms, specs <= 64 characters
                 self._requests.append(("set", terms))
                 return 200, {"queued": True, "terms": terms}
             add = str(body["add"])
@@ -496,7 +508,10 @@ class Console:
         try:
             x = body.get("x_m")
             x = None if x is None else float(x)
-            op.set_target(x, bool(body.get("active", True)))
+            active = body.get("active", True)
+            if type(active) is not bool:  # "false" is a non-empty string: truthy, it drove the arm (issue 13)
+                raise TypeError(f"active must be true or false, got {active!r}")
+            op.set_target(x, active)
         except (TypeError, ValueError) as e:
             return 400, {"error": f"{type(e).__name__}: {e}"}
         return 200, {"target_m": op.target_m, "mode": op.mode}
@@ -626,6 +641,8 @@ def _make_handler(console: Console):
             self.send_header("Connection", "close")
             self.end_headers()
             self.close_connection = True
+            if self.command == "HEAD":  # headers only: a HEAD request must not stream a body (issue 13, item 16)
+                return
             console.clients_sse += 1
             try:
                 with console._out_cond:
@@ -656,6 +673,8 @@ def _make_handler(console: Console):
             self.send_header("Connection", "close")
             self.end_headers()
             self.close_connection = True
+            if self.command == "HEAD":
+                return
             console.clients_mjpeg += 1
             last = -1
             try:

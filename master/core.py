@@ -48,6 +48,9 @@ from common.control import LIMIT_POSITION, LIMIT_VELOCITY
 
 from common.terms import Model
 
+from common import semantic
+
+from .haptic_limit import DEFAULT_MAX_FORCE_N, DEFAULT_MAX_RATE_N_S, HapticLimit
 from .virtual_model import Beliefs, VirtualModel
 
 
@@ -61,6 +64,7 @@ class LinkStatus:
     slave_watchdog: str = "unknown"
     stale_states: int = 0       # duplicated or reordered states ignored (seq not above the last one)
     unanswerable: int = 0       # states answering a command older than the table of commands sent keeps
+    refused_states: int = 0     # decoded states refused as implausible (issue 13): counted by fault in `refusals`
 
 
 #: what the master learns from the slave, each marked stale while the slave is lost and until it comes again
@@ -70,7 +74,9 @@ STALE_PARTS = ("state", "geometry", "contact", "params")
 class MasterController:
     def __init__(self, beliefs: Beliefs, dt_s: float, *, correction: str = "full", cmd_rate_hz: float = 100.0,
                  x0_m: float = 0.0, eq1_sign: float = -1.0, max_round_trip_s: float = 200.0,
-                 state_timeout_s: float = 0.5, resync_samples: int = 20, fade_s: float = 0.5):
+                 state_timeout_s: float = 0.5, resync_samples: int = 20, fade_s: float = 0.5,
+                 max_feedback_force_N: float = DEFAULT_MAX_FORCE_N,
+                 max_feedback_rate_N_s: float = DEFAULT_MAX_RATE_N_S):
         if cmd_rate_hz <= 0 or cmd_rate_hz * dt_s > 1.0 + 1e-9:
             raise ValueError(f"command rate must be > 0 and at most the loop rate, got {cmd_rate_hz} Hz")
         if not max_round_trip_s > 0:
@@ -110,13 +116,26 @@ class MasterController:
         self.slave_events: deque = deque(maxlen=64)  # (t_s, what)
         self._good_samples = 0
         self._t = 0.0
+        # the haptic safety layer (master/haptic_limit.py): every correction mode's force goes through it
+        self.haptic = HapticLimit(max_feedback_force_N, max_feedback_rate_N_s, dt_s)
+        self.device_N = 0.0           # the force sent to the operator's device (limited)
+        # semantic checks after decoding (master/semantic.py): refusals wait here for the node to count and log
+        self.refusals: list[tuple[str, semantic.Refusal]] = []
+        self._state_seq_guard = semantic.StepGuard("state.seq", semantic.STATE_SEQ_MAX_STEP,
+                                                   semantic.STATE_SEQ_MAX_RATE_HZ)
+        self._expected_model: Model = beliefs.model  # the terms the slave estimates: model_id 0, then change_model
+        self.bad_commands = 0         # handle positions that were not finite: no command sent
 
     # ---- one local period -------------------------------------------------------
     def step(self, t_s: float, x_m: float, xd_m: float) -> tuple[float, dict | None]:
         """Handle position/velocity in; (force to reflect N, command fields or None) out."""
         cmd = None
         self._t = t_s
-        if self._tick % self._cmd_every == 0:
+        if not (math.isfinite(x_m) and math.isfinite(xd_m)):
+            # a broken handle reading (or an operator model fed a broken force) never becomes a command: the slave's
+            # watchdog holds if it lasts; the encoder would refuse it inside the loop (issue 13, item 3)
+            self.bad_commands += 1
+        elif self._tick % self._cmd_every == 0:
             self.seq += 1
             cmd = dict(seq=self.seq, x_m=x_m, xd_m=xd_m)
             self._sent.append((self.seq, t_s))
@@ -130,10 +149,12 @@ class MasterController:
         else:
             # eq. (11), no network delay in the loop; with the slave lost the model goes on, corrections frozen
             f = self.vm.virtual_force_N
-        self.reflected_N = f
+        self.reflected_N = f  # the method's force (what the metrics compare with the measured one)
+        # what the hand feels: finite, within the device's force and force-rate limits (master/haptic_limit.py)
+        self.device_N = self.haptic.step(t_s, f)
         if self._last_state_rx_t is not None:
             self.link.state_age_s = t_s - self._last_state_rx_t
-        return f, cmd
+        return self.device_N, cmd
 
     def t_sent(self, seq: int) -> float | None:
         """When command ``seq`` was sent (master clock), while it can still be answered."""
@@ -145,11 +166,37 @@ class MasterController:
         return None
 
     # ---- messages from the slave ---------------------------------------------------
+    def _refuse(self, channel: str, fault: str, detail: str) -> None:
+        self.refusals.append((channel, semantic.Refusal(fault, detail)))
+        if len(self.refusals) > 1000:  # the node drains every period; bounded if nobody does
+            del self.refusals[:500]
+
+    def drain_refusals(self) -> list:
+        """[(channel, Refusal)] since the last call, for the node's RejectCounter."""
+        out, self.refusals = self.refusals, []
+        return out
+
     def on_state(self, t_s: float, msg: dict) -> None:
         seq = int(msg["seq"])
         if seq <= self._last_state_seq:
             self.link.stale_states += 1
             return  # duplicate or reordered: never move the model backwards in time
+        why = self._state_seq_guard.check(t_s, seq) if self._last_state_seq >= 0 else None
+        if why is None:
+            why = semantic.state_problem(msg, self.vm.beliefs.servo)
+        if why is None:
+            k = int(msg["cmd_seq"])
+            ts = self.t_sent(k) if k >= 0 else None
+            if ts is not None and ts + float(msg["cmd_age_s"]) > t_s + semantic.CLOCK_SLACK_S:
+                # the slave cannot have applied command k longer ago than it was sent: the answer would lie in the
+                # master's future and empty the model's history (eq. 1 lookups)
+                why = (semantic.IMPLAUSIBLE, f"state.cmd_age_s={float(msg['cmd_age_s'])!r} puts the answer to "
+                                             f"command {k} after its arrival")
+        if why is not None:
+            self.link.refused_states += 1
+            self._refuse("state", *why)
+            return
+        self._state_seq_guard.accept(t_s, seq)
         if self.slave_link == "unknown":
             self.slave_link = "up"
         self._clear_stale("state", t_s)
@@ -206,6 +253,7 @@ class MasterController:
     def on_slave_back(self, t_s: float | None = None) -> None:
         """The slave's token reappeared: accept its state sequence from 0 again (protocol §3) and resync."""
         self._last_state_seq = -1
+        self._state_seq_guard.reset()
         t = self._t if t_s is None else t_s
         if self.slave_link == "lost":
             self.slave_returns += 1
@@ -235,6 +283,8 @@ class MasterController:
 
     def safety_flag(self) -> str:
         """One line for the operator's display: empty when all is well."""
+        if self.haptic.flag:
+            return self.haptic.flag
         if self.slave_link == "lost":
             what = "force faded out" if self.correction == "direct" else "force from the virtual model, corrections frozen"
             return f"SLAVE LOST {max(0.0, self._t - self.slave_lost_t):.1f} s ago: {what}"
@@ -252,18 +302,27 @@ class MasterController:
 
     def on_params(self, t_s: float, msg: dict) -> None:
         self.link.params += 1
-        self.slave_params = msg
         if int(msg["model_id"]) != self.model_id:
+            self.slave_params = msg
             self.params_rejected += 1
             return
+        # the estimate must be of the model asked for (same terms, one finite, plausible value per parameter) before
+        # anything uses it: an unknown or repeated term raised here inside the 1 kHz loop (issue 13, item 2)
+        why = semantic.params_problem(msg, self._expected_model, self.vm.beliefs.arm.mass_kg, self.vm.physics.dt_sub)
+        if why is not None and (msg["valid"] or why[0] != semantic.IMPLAUSIBLE):
+            self.params_rejected += 1
+            self._refuse("params", *why)
+            return
+        self.slave_params = msg
         if not msg["valid"]:
             self.params_rejected += 1  # the master never uses an estimate flagged invalid
             return
-        self.vm.on_params(Model(list(msg["terms"])), msg["theta"], True, msg.get("identified"))
+        self.vm.on_params(self._expected_model, msg["theta"], True, msg.get("identified"))
         self._clear_stale("params", t_s)
 
     def change_model(self, terms: list[str]) -> dict:
         """New environment terms (diagnosis, live path): returns the ``model`` message fields."""
-        Model(terms)  # validate
+        model = semantic.checked_model(terms)  # ValueError naming what is wrong, before anything is published
         self.model_id += 1
+        self._expected_model = model
         return dict(model_id=self.model_id, terms=list(terms))

@@ -81,6 +81,13 @@ def add_arguments(p) -> None:
                    help="with --console: run the diagnosis every S s (default 5; 0: never)")
     p.add_argument("--diagnose-window", type=float, default=60.0, metavar="S",
                    help="with --console: diagnose the last S s of slave state received (default 60)")
+    p.add_argument("--max-feedback-force", type=float, metavar="N",
+                   help="the most force sent to the operator's haptic device, whatever the model or the link says "
+                        "(default: the scenario's master.max_feedback_force_N, 12 N: the continuous force of an "
+                        "omega.3-class desktop device; set your device's continuous force)")
+    p.add_argument("--max-feedback-rate", type=float, metavar="N_PER_S",
+                   help="the fastest change of that force (default: the scenario's master.max_feedback_rate_N_s, "
+                        "12000 N/s: full scale in one 1 kHz period)")
     p.add_argument("--max-round-trip", type=float, metavar="S",
                    help="the longest round trip the master can answer (default: the scenario's "
                         "link.max_round_trip_s, 200 s): the tables of commands sent, of the model's history and of "
@@ -97,6 +104,10 @@ def _overrides(args) -> dict:
         o["link.cmd_rate_hz"] = float(args.cmd_rate)
     if args.max_round_trip is not None:
         o["link.max_round_trip_s"] = float(args.max_round_trip)
+    if getattr(args, "max_feedback_force", None) is not None:
+        o["master.max_feedback_force_N"] = float(args.max_feedback_force)
+    if getattr(args, "max_feedback_rate", None) is not None:
+        o["master.max_feedback_rate_N_s"] = float(args.max_feedback_rate)
     return o
 
 
@@ -235,6 +246,10 @@ def run(args) -> int:
                             console.on_params(t_rx, msg)
                     if rec is not None:
                         rec.write(key, t_rx, msg)
+                for ch, why in master.drain_refusals():  # decoded but implausible (common/semantic.py): counted, logged
+                    line = rejects.record(k_state if ch == "state" else k_params, why, t)
+                    if line:
+                        rt.log(f"master {robot}: {line}")
                 # ---- one local period: operator, virtual model, reflection ----
                 x_m, xd_m = operator.step(t, f_felt)
                 f_felt, cmd = master.step(t, x_m, xd_m)
@@ -274,7 +289,7 @@ def run(args) -> int:
                 if series is not None:
                     series.add(t, x_m, xd_m, vm.x_v, vm.virtual_force_N, f_felt, 1.0 if vm.in_contact else 0.0,
                                float(master.seq), operator.target_N, vm.geo.offset_m, vm.env_rest_m,
-                               _stiffness_of(vm), math.nan if link.rtt_s is None else link.rtt_s)
+                               _stiffness_of(vm), f_felt, math.nan if link.rtt_s is None else link.rtt_s)
                 if link.unanswerable and not warned_round_trip:
                     warned_round_trip = True
                     rt.log(f"master {robot}: t={t:.2f} s: the round trip is longer than --max-round-trip "
@@ -309,6 +324,7 @@ def run(args) -> int:
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,
                  "unanswerable": link.unanswerable, "max_round_trip_s": sc.link.max_round_trip_s},
         "params_used": vm.params_updates, "params_rejected": master.params_rejected,
+        "haptic": master.haptic.summary(), "bad_commands": master.bad_commands,
         "contact_updates": vm.contact_updates, "slave_link": master.slave_link_summary(),
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
                                                "messages": rec.message_count, "series_failed": series.failed,

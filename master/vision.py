@@ -865,6 +865,7 @@ class FrameIntake:
         self.dropped: dict[str, int] = {f: 0 for f in FAULTS}
         self.misses: dict[str, int] = {"no_marker": 0, "no_block": 0, "no_arm": 0}
         self.frames_ok = 0
+        self.clock_resets = 0  # the slave's clock started again (a restart): frames ordered afresh
         self.last_good: VisionFrame | None = None
         self.last_error: FrameError | None = None
         self.last_block_m: float | None = None   # last good localisations (m), kept through bad frames
@@ -891,6 +892,17 @@ class FrameIntake:
         try:
             if not math.isfinite(capture_t_s):
                 raise FrameError(STALE, f"capture time {capture_t_s!r} is not finite")
+            if slave_now_s is not None and self.last_good is not None and \
+                    self.last_good.capture_t_s > slave_now_s + self.max_age_s:
+                # the newest slave time is long before the last good frame: the slave restarted (its clock starts at
+                # 0 again) or that frame's time was hostile; order from here on (issue 13, item 6)
+                self.clock_resets += 1
+                self.last_good = None
+            if slave_now_s is not None and capture_t_s - slave_now_s > self.max_age_s:
+                # captured after the newest slave time by more than a frame's age: a time no camera of this slave
+                # gave (1e300 made every later frame "not after the last good one", issue 13, item 5)
+                raise FrameError(STALE, f"captured at {capture_t_s!r} s, {capture_t_s - slave_now_s:.3g} s after the "
+                                        f"newest slave time {slave_now_s:.3f} s")
             if slave_now_s is not None and slave_now_s - capture_t_s > self.max_age_s:
                 raise FrameError(STALE, f"captured {slave_now_s - capture_t_s:.3f} s before the newest slave time,"
                                         f" more than {self.max_age_s} s")

@@ -262,6 +262,10 @@ def run(args) -> int:
                             rt.log(f"slave {robot}: {slave.model_error}")
                     if rec is not None:
                         rec.write(key, t_rx, msg)
+                    for why in slave.drain_refusals():  # decoded but implausible (common/semantic.py)
+                        line = rejects.record(key, why, t)
+                        if line:
+                            rt.log(f"{who}: {line}")
                 # ---- one servo period ----
                 reading = hw.read(t)
                 motor = slave.step(t, reading)

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common import semantic
 from common.control import ServoLaw, ServoParams
 from common.filters import MatchedDerivativeFilter
 from common.sals import SlidingLeastSquares
@@ -101,6 +102,13 @@ class SlaveController:
         self.set_model(Model(params.model), model_id=0)
         # command bookkeeping
         self.last_seq = -1            # highest command seq seen (replays/reorders below it are ignored)
+        # bounded steps (common/semantic.py): one cmd.seq or model_id of 2^63-1 must not make every later one old
+        self._seq_guard = semantic.StepGuard("cmd.seq", semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ)
+        self._model_guard = semantic.StepGuard("model.model_id", semantic.MODEL_ID_MAX_STEP,
+                                               semantic.MODEL_ID_MAX_RATE_HZ)
+        self._model_guard.accept(0.0, 0)
+        self._model_renumber = False  # a new master numbers its models again: its next model id is taken as it is
+        self.refusals: list[semantic.Refusal] = []  # drained by the node into its RejectCounter
         self.applied_seq = -1
         self.applied_t: float | None = None
         self._pending: tuple[int, float, float] | None = None
@@ -147,8 +155,16 @@ class SlaveController:
     def on_model(self, t_s: float, msg: dict) -> bool:
         """A decoded ``model`` message: switch terms, or keep the current model and say why."""
         mid = int(msg["model_id"])
-        if mid <= self.model_id:
+        if self._model_renumber and mid != self.model_id:
+            self._model_renumber = False
+            self._model_guard.reset()
+        elif mid <= self.model_id:
             return False
+        why = self._model_guard.check(t_s, mid)
+        if why is not None:
+            self._refuse(why)
+            return False
+        self._model_guard.accept(t_s, mid)
         try:
             model = Model(list(msg["terms"]))
         except ValueError as e:
@@ -166,6 +182,8 @@ class SlaveController:
         arrives the watchdog keeps holding.
         """
         self.last_seq = -1
+        self._seq_guard.reset()
+        self._model_renumber = True
         self._pending = None
         self._transit_base = None  # its clock is another one: form the baseline again
         self._late_since = None
@@ -177,6 +195,11 @@ class SlaveController:
         if seq <= self.last_seq:
             self.stale_commands += 1
             return False
+        why = self._seq_guard.check(t_s, seq)
+        if why is not None:  # refused before it counts as seen: the next legitimate command is still fresh
+            self._refuse(why)
+            return False
+        self._seq_guard.accept(t_s, seq)
         self.last_seq = seq  # a late command is still seen: anything numbered below it is older still
         t_sent = msg.get("t")
         if t_sent is not None and not self._fresh(t_s, float(t_sent)):
@@ -185,6 +208,15 @@ class SlaveController:
         self.last_cmd_rx_t = t_s
         self._pending = (seq, float(msg["x_m"]), float(msg["xd_m"]))
         return True
+
+    def _refuse(self, why) -> None:
+        self.refusals.append(why)
+        if len(self.refusals) > 1000:  # the node drains every period; bounded if nobody does
+            del self.refusals[:500]
+
+    def drain_refusals(self) -> list:
+        out, self.refusals = self.refusals, []
+        return out
 
     def _fresh(self, t_rx_s: float, t_sent_s: float) -> bool:
         """Is a command sent at t_sent_s (master clock) and received at t_rx_s (ours) on time?"""

@@ -1,0 +1,163 @@
+"""Semantic checks of decoded messages: well-formed is not yet plausible (issue 13).
+
+:func:`common.wire.decode` guarantees types, finiteness and the documented
+ranges of each field. It cannot know that a ``params`` message names the
+terms the slave was asked to estimate, that a contact position lies inside
+the arm's workspace, or that a sequence number of 2^63−1 after 41 352 is not
+the next command but a number that would make every later one look old. The
+cores (slave/servo.py, master/core.py, master/vision.py) call these checks
+after decoding and before anything acts; a refusal is a :class:`Refusal`
+with a fault code of its own (below), which the node counts in its
+:class:`common.wire.RejectCounter` next to the wire faults and logs at most
+once a second per key. Nothing here raises on a bad message.
+
+Plain code: time is an argument; no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from .terms import Model
+
+# fault codes of semantic refusals (wire faults are in common.wire.FAULTS)
+IMPLAUSIBLE = "implausible"    # a value outside what the physics or the link allows (contact outside the workspace)
+SEQ_JUMP = "seq_jump"          # a number jumps further above the last accepted one than the sender can count
+MODEL_MISMATCH = "model_mismatch"  # params of terms other than those asked for, or the wrong number of parameters
+BAD_TERM = "bad_term"          # a term spec the term library refuses (unknown, out of range, too long)
+FUTURE = "future"              # a time after the newest time known on the sender's clock (frame captured later)
+
+SEMANTIC_FAULTS = (IMPLAUSIBLE, SEQ_JUMP, MODEL_MISMATCH, BAD_TERM, FUTURE)
+
+#: a state sequence number may run ahead of the last accepted one by this much plus the rate below x the time since
+#: (a slave sends states at most at its loop rate, 1 kHz; 2 kHz leaves room for a burst after a queue)
+STATE_SEQ_MAX_STEP = 256
+STATE_SEQ_MAX_RATE_HZ = 2000.0
+#: the same for commands at the slave (a master commands at most at its loop rate, 1 kHz)
+CMD_SEQ_MAX_STEP = 256
+CMD_SEQ_MAX_RATE_HZ = 2000.0
+#: model ids: one per model change; a person or the live diagnosis changes the model a few times a minute
+MODEL_ID_MAX_STEP = 16
+MODEL_ID_MAX_RATE_HZ = 10.0
+#: jitter of the clocks compared (master clock vs an answer time built from it), s
+CLOCK_SLACK_S = 0.05
+#: a contact may be reported this far outside the servo's workspace (the detector's position estimate lags), m
+WORKSPACE_SLACK_M = 0.01
+
+
+class Refusal(NamedTuple):
+    """A decoded message refused for its content: counted like a :class:`common.wire.WireError`."""
+
+    fault: str
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.fault}: {self.detail}"
+
+
+class StepGuard:
+    """A counter that may only step forward by a bounded amount: ``max_step + max_rate_hz × elapsed``.
+
+    "Greater than the last one" alone lets one message carrying 2^63−1 make
+    every later legitimate number look old, for good. With the bound, a jump
+    the sender cannot have counted is refused (and leaves the last accepted
+    value alone), while a real gap (messages lost in a cut, a link whose delay
+    dropped) is accepted as soon as the time since the last accepted value
+    covers it: the bound grows at ``max_rate_hz``, above every legitimate
+    sender's rate, so a stream refused once catches up by itself. A restarted
+    sender (its liveliness token reappeared) starts again: :meth:`reset`.
+    """
+
+    def __init__(self, name: str, max_step: int, max_rate_hz: float):
+        self.name = name
+        self.max_step = int(max_step)
+        self.max_rate_hz = float(max_rate_hz)
+        self.last: int | None = None
+        self.last_t = 0.0
+
+    def reset(self) -> None:
+        self.last = None
+
+    def check(self, t_s: float, value: int) -> Refusal | None:
+        """None if ``value`` may follow the last accepted value at ``t_s``, else the refusal (nothing changes)."""
+        if self.last is None:
+            return None
+        bound = self.max_step + self.max_rate_hz * max(0.0, t_s - self.last_t)
+        if value - self.last > bound:
+            return Refusal(SEQ_JUMP, f"{self.name}={value} jumps {value - self.last} above the last accepted "
+                                     f"{self.last}, at most {bound:.0f} after {max(0.0, t_s - self.last_t):.3f} s")
+        return None
+
+    def accept(self, t_s: float, value: int) -> None:
+        self.last = int(value)
+        self.last_t = t_s
+
+
+def state_problem(msg: dict, servo) -> tuple[str, str] | None:
+    """A decoded ``state`` the master must not act on, as (fault, detail), or None.
+
+    ``servo`` is the slave's servo design the master believes
+    (:class:`common.control.ServoParams`): a contact position outside its
+    workspace cannot have been measured (issue 13, item 3: −0.5 m moved the
+    virtual object half a metre into the hand: 200.7 N).
+    """
+    cp = msg.get("contact_position_m")
+    lo, hi = servo.workspace_m
+    if cp is not None and not (lo - WORKSPACE_SLACK_M <= cp <= hi + WORKSPACE_SLACK_M):
+        return IMPLAUSIBLE, f"state.contact_position_m={cp!r} outside the workspace [{lo:g}, {hi:g}] m"
+    return None
+
+
+def params_problem(msg: dict, expected: Model, arm_mass_kg: float, dt_sub_s: float) -> tuple[str, str] | None:
+    """A decoded ``params`` (of the current model id) the master must not use, as (fault, detail), or None.
+
+    * the terms must be exactly those the slave was asked to estimate
+      (``expected``): an unknown or repeated term, or another model, never
+      reaches the term library inside the loop (issue 13, item 2);
+    * one value per parameter of that model;
+    * each value within its term's physical bounds (masses, stiffnesses,
+      dampings >= 0, ``Term.bounds``);
+    * the virtual model must stay integrable: the master's virtual
+      environment (``common.physics``, semi-implicit Euler with sub-step h)
+      is stable for ω·h < 2 with ω² = k / (M_arm + m); the check asks for
+      ω·h <= 1 (k <= (M + m)/h²: 4.8e6 N/m for the paper's 1 kg arm and
+      h = 0.5 ms) and the same margin for the damping (b·h/(M + m) <= 1). A
+      stiffness beyond it (1e7 N/m in the issue: 71 N) would blow the
+      virtual model up, not describe an environment.
+    """
+    terms = msg["terms"]
+    if list(terms) != expected.specs:
+        shown = ", ".join(str(t)[:24] for t in terms[:6])
+        return MODEL_MISMATCH, f"params.terms [{shown}] are not the model asked for [{', '.join(expected.specs)}]"
+    theta = msg["theta"]
+    if len(theta) != expected.n_params:
+        return MODEL_MISMATCH, f"params.theta has {len(theta)} values, the model has {expected.n_params} parameters"
+    values = dict(zip(expected.param_names, theta))
+    for name, (lo, hi), v in zip(expected.param_names, expected.bounds(), theta):
+        if not (lo <= v <= hi) or not math.isfinite(v):
+            return IMPLAUSIBLE, f"params {name}={v!r} outside its physical range [{lo:g}, {hi:g}]"
+    m_total = arm_mass_kg + max(0.0, values.get("mass", 0.0))
+    if m_total > 0 and dt_sub_s > 0:
+        k_max = m_total / dt_sub_s ** 2
+        b_max = m_total / dt_sub_s
+        if values.get("stiffness", 0.0) > k_max:
+            return IMPLAUSIBLE, (f"params stiffness={values['stiffness']:.3g} N/m above {k_max:.3g} N/m, what the "
+                                 f"virtual model integrates stably")
+        if values.get("damping", 0.0) > b_max:
+            return IMPLAUSIBLE, (f"params damping={values['damping']:.3g} N·s/m above {b_max:.3g} N·s/m, what the "
+                                 f"virtual model integrates stably")
+    return None
+
+
+def checked_model(terms) -> Model:
+    """The model of a list of term specs that can go on the wire, or ValueError (one line) naming what is wrong."""
+    from . import wire
+
+    terms = list(terms)
+    if len(terms) > wire.MAX_MODEL_TERMS:
+        raise ValueError(f"a model has at most {wire.MAX_MODEL_TERMS} terms, got {len(terms)}")
+    model = Model(terms)  # each spec checked by common.terms.parse_spec: finite, in range, <= 64 characters
+    if model.n_params > wire.MAX_PARAMS:
+        raise ValueError(f"a model has at most {wire.MAX_PARAMS} parameters, got {model.n_params}")
+    return model
