@@ -169,15 +169,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=7447, help="TLS port of the slave and of the router (default 7447)")
     p.add_argument("--netem-port", type=int, default=7448,
                    help="TLS port netem listens on for the master (default 7448)")
-    p.add_argument("--no-netem", action="store_true", help="master.json5/slave.json5 do not trust the netem "
-                   "identity (a direct link only)")
+    p.add_argument("--netem-host", default="localhost", metavar="HOST",
+                   help="where netem listens for the master, for master-netem.json5 (default localhost)")
+    p.add_argument("--no-netem", action="store_true", help="write no netem layout files (master-netem, "
+                   "slave-netem, netem-master, netem-slave .json5); master.json5/slave.json5 never trust netem")
 
 
 def run(args) -> int:
     from common import security
 
+    for what, port in (("--port", args.port), ("--netem-port", args.netem_port)):
+        if not 1 <= port <= 65535:
+            print(f"teleop certs: error: {what} must be a TCP port 1..65535, got {port}", file=sys.stderr)
+            return 2
     hosts = list(args.hosts)
-    for h in (args.slave_host, args.router_host):
+    for h in (args.slave_host, args.router_host, args.netem_host):
         if h not in hosts:
             hosts.append(h)
     try:
@@ -186,7 +192,7 @@ def run(args) -> int:
             files = security.write_configs(
                 args.dir, robot=args.robot, certs_dir=args.certs_path or str(Path(args.dir).resolve()),
                 slave_host=args.slave_host, router_host=args.router_host, port=args.port,
-                netem_port=args.netem_port, trust_netem=not args.no_netem)
+                netem_port=args.netem_port, trust_netem=not args.no_netem, netem_host=args.netem_host)
             print(f"teleop certs: Zenoh configs {', '.join(f.name for f in files)} in {args.dir} "
                   "(give one to a node with --zenoh-config FILE)")
     except (CertError, ValueError) as e:

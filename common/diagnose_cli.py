@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common import data_limits
 from common import diagnosis as D
 from common import terms as T
 
@@ -62,7 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable, applied in order); hunt_crossley fits n unless given, force_delay fits d, "
                         "contact_position fits one rest position for all contacts")
     p.add_argument("--effects-file", metavar="FILE", action="append", default=[],
-                   help="Python file registering user terms with common.terms.register (repeatable)")
+                   help="Python file registering user terms with common.terms.register (repeatable). "
+                        "WARNING: the file is executed as Python code with your permissions before anything else "
+                        "runs; load only files you wrote or trust")
     p.add_argument("--library", metavar="NAMES", default=None,
                    help="comma-separated candidate effects to try (default: every registered term, force_delay "
                         "and contact_position)")
@@ -159,6 +162,12 @@ def _slow_scan(path, delim, idx):
 def read_csv(path) -> dict:
     """Columns t, x, f (and xd, xdd if present) as float arrays; UserError (one line) on bad data."""
     path = str(path)
+    try:  # binary junk, bad UTF-8 on any line, a line past the limit: refused before a parser holds it
+        data_limits.prescan_text(path)
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file") from None
+    except (ValueError, OSError) as e:
+        raise UserError(f"{path}: {e}") from None
     try:
         delim, names, idx = _header(path)
     except FileNotFoundError:
@@ -224,8 +233,14 @@ def read_mcap(path, robot: str | None = None) -> dict:
 
 def read_data(path, robot: str | None = None) -> dict:
     if str(path).lower().endswith(".mcap"):
-        return read_mcap(path, robot)
-    return read_csv(path)
+        data = read_mcap(path, robot)
+    else:
+        data = read_csv(path)
+    try:  # finite is not enough: 1e300 overflows in the derivatives into a NaN model (issue 13, item 12)
+        data_limits.check_ranges(data)
+    except ValueError as e:
+        raise UserError(f"{path}: {e}") from None
+    return data
 
 
 # ---------------------------------------------------------------------------
@@ -460,6 +475,9 @@ def run(args) -> int:
                 raise UserError(f"--library: unknown effect {n!r}; known: {', '.join(sorted(known))}")
     if args.folds < 2:
         raise UserError("--folds: need at least 2")
+    cp = args.contact_position
+    if cp is not None and not (math.isfinite(cp) and abs(cp) <= data_limits.MAX_ABS["x"]):
+        raise UserError(f"--contact-position: {cp!r} must be a finite position within ±{data_limits.MAX_ABS['x']:g} m")
     t0 = time.perf_counter()
     data = read_data(args.data, args.robot)
     timings["read_s"] = time.perf_counter() - t0
@@ -520,6 +538,10 @@ def main(argv=None) -> int:
         return int(run(args) or 0)
     except UserError as e:
         print(f"teleop diagnose: error: {e}", file=sys.stderr)
+        return 2
+    except (ArithmeticError, MemoryError, csv.Error, UnicodeDecodeError) as e:  # a file beyond what the checks know
+        print(f"teleop diagnose: error: {args.data}: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}",
+              file=sys.stderr)
         return 2
 
 

@@ -37,7 +37,8 @@ def _series(where: Path, out: Path) -> list[Path]:
 
     written = []
     found = {p.stem: p for p in sorted(where.glob("*_log.npz"))}
-    for d in sorted(where.glob("*_log.spill")):
+    # a killed master leaves master_log.spill and master_sent.spill (the send time of each command): both
+    for d in sorted([*where.glob("*_log.spill"), *where.glob("*_sent.spill")]):
         if d.is_dir() and d.stem not in found:
             found[d.stem] = d
     for stem, p in sorted(found.items()):

@@ -29,6 +29,9 @@ from .physics import ArmParams
 from .terms import BASE_TERMS, Model
 
 HIDDEN_EFFECTS = ("coulomb", "hunt_crossley", "cubic_stiffness", "quadratic_damping")
+MAX_DURATION_S = 86400.0
+MAX_SALS_WINDOW = 600_000
+_PHYSICS_SUBSTEP_S = 5e-4  # the sub-step of the master's virtual arm (master/virtual_model.py), the longer of the two
 
 
 class ScenarioError(ValueError):
@@ -203,7 +206,30 @@ class Scenario:
                 obj.validate(sect)
             except ValueError as ex:
                 raise ScenarioError(f"scenario {self.name!r}: {ex}") from None
+        self._validate_hostile(bad)
         return self
+
+    def _validate_hostile(self, bad) -> None:
+        """Values each section's own check lets through and the run then trips on (issue 13, item 13)."""
+        nyquist = 0.5 / self.dt_s
+        if self.duration_s > MAX_DURATION_S:
+            bad("duration_s", f"must be at most {MAX_DURATION_S:g} s (a day: the lock-step simulator holds the whole "
+                              f"run in memory), got {self.duration_s}")
+        for key, v in (("servo.velocity_filter_hz", self.servo.velocity_filter_hz), ("sals.filter_hz", self.sals.filter_hz)):
+            if not (0 < v < nyquist):
+                bad(key, f"must be in (0, {nyquist:g}) Hz, below the Nyquist frequency of dt_s = {self.dt_s:g} s, got {v}")
+        if not self.contact.tare_tau_s > 0:
+            bad("contact.tare_tau_s", f"must be > 0 s, got {self.contact.tare_tau_s}")
+        if not 1 <= self.sals.window <= MAX_SALS_WINDOW:
+            bad("sals.window", f"must be 1..{MAX_SALS_WINDOW} samples (10 min at 1 kHz), got {self.sals.window}")
+        if not self.sals.cond_limit >= 1:
+            bad("sals.cond_limit", f"must be >= 1, got {self.sals.cond_limit}")
+        # the arm's physics (common/physics.py, semi-implicit Euler; 0.5 ms sub-steps in the master's virtual arm)
+        # integrates a damping stably for b·h/M < 2; this asks b·h/M <= 1. 1e12 N·s/m made the run NaN mid-way
+        for key, b in (("arm.damping_Ns_m", self.arm.damping_Ns_m), ("arm.brake_Ns_m", self.arm.brake_Ns_m)):
+            if not b <= self.arm.mass_kg / _PHYSICS_SUBSTEP_S:
+                bad(key, f"must be at most {self.arm.mass_kg / _PHYSICS_SUBSTEP_S:g} N·s/m (arm.mass_kg / 0.5 ms: what "
+                         f"the simulated arm integrates stably), got {b}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

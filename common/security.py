@@ -49,8 +49,10 @@ DEFAULT_NETEM_PORT = 7448  # netem's master-side TLS listener
 
 # the files write_configs makes: name -> (certificate role, description)
 CONFIG_FILES = {
-    "master": ("master", "master, peer mode, connects to the slave (or, with --connect, to netem)"),
-    "slave": ("slave", "slave, peer mode, listens for the master (or netem)"),
+    "master": ("master", "master, peer mode, connects to the slave directly (trusts only the slave)"),
+    "slave": ("slave", "slave, peer mode, listens for the master directly (trusts only the master)"),
+    "master-netem": ("master", "master, peer mode, connects to netem (trusts only netem as the slave's forwarder)"),
+    "slave-netem": ("slave", "slave, peer mode, listens for netem (trusts only netem as the master's forwarder)"),
     "netem-master": ("netem", "netem's master-side session: listens for the master"),
     "netem-slave": ("netem", "netem's slave-side session: connects to the slave"),
     "router": ("router", "a Zenoh router between master and slave (zenohd, or any node in router mode)"),
@@ -176,8 +178,16 @@ def node_config(role: str, certs_dir, *, mode: str, acl: dict, connect=(), liste
 
 def deployment_configs(robot: str, certs_dir, *, slave_host: str = "localhost", router_host: str = "localhost",
                        port: int = DEFAULT_PORT, netem_port: int = DEFAULT_NETEM_PORT,
-                       trust_netem: bool = True) -> dict[str, dict]:
-    """Every file of :data:`CONFIG_FILES`: name -> config dict."""
+                       trust_netem: bool = True, netem_host: str = "localhost") -> dict[str, dict]:
+    """Every file of :data:`CONFIG_FILES` (without the netem layout's four with ``trust_netem=False``).
+
+    netem's rights are scoped to the layout that uses it (issue 13, item 15): the direct-link files
+    ``master``/``slave`` trust only each other, so a stolen ``netem.key`` gives nothing on a direct link; the
+    netem layout's ``master-netem``/``slave-netem`` trust only netem (the master and the slave never meet there).
+    """
+    for what, p in (("port", port), ("netem port", netem_port)):
+        if type(p) is not int or not 1 <= p <= 65535:
+            raise ValueError(f"{what} must be 1..65535, got {p!r}")
     cn = {r: common_name(r, robot) for r in ROLES}
 
     def host(h: str) -> str:
@@ -185,12 +195,16 @@ def deployment_configs(robot: str, certs_dir, *, slave_host: str = "localhost", 
 
     slave_ep = f"tls/{host(slave_host)}:{port}"
     router_ep = f"tls/{host(router_host)}:{port}"
-    forwarder = [cn["netem"]] if trust_netem else []
-    return {
+    netem_ep = f"tls/{host(netem_host)}:{netem_port}"
+    confs = {
         "master": node_config("master", certs_dir, mode="peer", connect=[slave_ep],
-                              acl=acl_config(robot, reporters=[cn["slave"], *forwarder])),
+                              acl=acl_config(robot, reporters=[cn["slave"]])),
         "slave": node_config("slave", certs_dir, mode="peer", listen=[f"tls/0.0.0.0:{port}"],
-                             acl=acl_config(robot, commanders=[cn["master"], *forwarder])),
+                             acl=acl_config(robot, commanders=[cn["master"]])),
+        "master-netem": node_config("master", certs_dir, mode="peer", connect=[netem_ep],
+                                    acl=acl_config(robot, reporters=[cn["netem"]])),
+        "slave-netem": node_config("slave", certs_dir, mode="peer", listen=[f"tls/0.0.0.0:{port}"],
+                                   acl=acl_config(robot, commanders=[cn["netem"]])),
         "netem-master": node_config("netem", certs_dir, mode="peer", listen=[f"tls/0.0.0.0:{netem_port}"],
                                     acl=acl_config(robot, commanders=[cn["master"]])),
         "netem-slave": node_config("netem", certs_dir, mode="peer", connect=[slave_ep],
@@ -202,6 +216,10 @@ def deployment_configs(robot: str, certs_dir, *, slave_host: str = "localhost", 
         "slave-client": node_config("slave", certs_dir, mode="client", connect=[router_ep],
                                     acl=acl_config(robot, commanders=[cn["router"]])),
     }
+    if not trust_netem:
+        for name in ("master-netem", "slave-netem", "netem-master", "netem-slave"):
+            del confs[name]
+    return confs
 
 
 def to_json5(name: str, conf: dict, *, robot: str) -> str:
@@ -232,7 +250,7 @@ def write_configs(out_dir, *, robot: str = "r1", certs_dir=None, **kw) -> list[P
 
 
 # deploy/ holds these, made with placeholders (tests check they match this code)
-DEPLOY_PLACEHOLDERS = {"robot": "r1", "certs_dir": "CERTS_DIR", "slave_host": "SLAVE_HOST",
+DEPLOY_PLACEHOLDERS = {"robot": "r1", "certs_dir": "CERTS_DIR", "slave_host": "SLAVE_HOST", "netem_host": "NETEM_HOST",
                        "router_host": "ROUTER_HOST"}
 
 

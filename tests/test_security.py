@@ -256,7 +256,7 @@ def test_a_peer_without_a_certificate_cannot_connect(pki, parties, tmp_path):
     assert ALIVE_MASTER in slave.tokens_seen() and nocert.tokens_seen() == set()
 
 
-@pytest.mark.parametrize("stolen_role", ["router", "slave"])
+@pytest.mark.parametrize("stolen_role", ["router", "slave", "netem"])  # netem: issue 13, item 15
 def test_a_valid_certificate_without_the_master_identity_cannot_move_the_arm(pki, parties, tmp_path, stolen_role):
     ep = f"tls/127.0.0.1:{free_port()}"
     slave = parties("slave", slave_spec(pki, ep, lsub=["teleop/**"])).wait_ready()
@@ -363,7 +363,7 @@ def test_the_router_forwards_commands_only_from_the_master_identity(pki, parties
 
 def test_netem_forwards_both_ways_with_its_own_identity(pki, parties):
     ep_slave, ep_netem = f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
-    slave = parties("slave", slave_spec(pki, ep_slave)).wait_ready()
+    slave = parties("slave", {**slave_spec(pki, ep_slave), "config": ours(pki, "slave-netem.json5")}).wait_ready()
     netem = subprocess.Popen(
         [sys.executable, "-m", "common.cli", "netem", "--robot", ROBOT, "--delay", "0.05", "--status-every", "0",
          "--duration", "20", "--master-zenoh-config", ours(pki, "netem-master.json5"),
@@ -371,7 +371,7 @@ def test_netem_forwards_both_ways_with_its_own_identity(pki, parties):
          "--master-listen", ep_netem, "--slave-connect", ep_slave],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        master = parties("master", master_spec(pki, ep_netem)).wait_ready()
+        master = parties("master", master_spec(pki, ep_netem, config="master-netem.json5")).wait_ready()
         slave.wait(lambda: len(slave.received(K["cmd"], "master")) >= 10, timeout=15, what="cmd through netem")
         master.wait(lambda: len(master.received(K["state"], "slave")) >= 10, what="state through netem")
         assert ALIVE_MASTER in slave.tokens_seen() and ALIVE_SLAVE in master.tokens_seen()
