@@ -64,6 +64,7 @@ class HapticLimit:
         self.clamped = 0        # periods limited to ±max_force_N
         self.rate_limited = 0   # periods whose change was cut to max_rate_N_s
         self.peak_in_N = 0.0    # largest finite |input| seen
+        self.peak_out_N = 0.0   # largest |force| sent to the device
         self.flag = ""          # one line while the input is not finite, else empty
 
     def step(self, t_s: float, force_N: float) -> float:
@@ -100,8 +101,11 @@ class HapticLimit:
             f = self.out_N - step
             self.rate_limited += 1
         self.out_N = f
+        if abs(f) > self.peak_out_N:
+            self.peak_out_N = abs(f)
         return f
 
     def summary(self) -> dict:
         return {"max_force_N": self.max_force_N, "max_rate_N_s": self.max_rate_N_s, "nonfinite": self.nonfinite,
-                "clamped": self.clamped, "rate_limited": self.rate_limited, "peak_in_N": self.peak_in_N}
+                "clamped": self.clamped, "rate_limited": self.rate_limited, "peak_in_N": self.peak_in_N,
+                "peak_out_N": self.peak_out_N}
