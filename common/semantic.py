@@ -26,9 +26,8 @@ IMPLAUSIBLE = "implausible"    # a value outside what the physics or the link al
 SEQ_JUMP = "seq_jump"          # a number jumps further above the last accepted one than the sender can count
 MODEL_MISMATCH = "model_mismatch"  # params of terms other than those asked for, or the wrong number of parameters
 BAD_TERM = "bad_term"          # a term spec the term library refuses (unknown, out of range, too long)
-FUTURE = "future"              # a time after the newest time known on the sender's clock (frame captured later)
 
-SEMANTIC_FAULTS = (IMPLAUSIBLE, SEQ_JUMP, MODEL_MISMATCH, BAD_TERM, FUTURE)
+SEMANTIC_FAULTS = (IMPLAUSIBLE, SEQ_JUMP, MODEL_MISMATCH, BAD_TERM)
 
 #: a state sequence number may run ahead of the last accepted one by this much plus the rate below x the time since
 #: (a slave sends states at most at its loop rate, 1 kHz; 2 kHz leaves room for a burst after a queue)

@@ -169,6 +169,7 @@ class SlaveController:
             model = Model(list(msg["terms"]))
         except ValueError as e:
             self.model_error = f"model {mid} refused: {e}"[:200]
+            self._refuse(semantic.Refusal(semantic.BAD_TERM, self.model_error))  # counted by the node, by fault
             self._params_dirty = True
             return False
         self.model_error = ""

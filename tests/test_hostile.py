@@ -189,7 +189,7 @@ def test_item1_8_hostile_term_specs_from_the_bus_or_the_console_stop_no_node(tmp
                  legit_code=code_ok)
         assert alive == (True, True) and codes == [400, 400, 400] and code_ok == 200
         assert wait_until(lambda: len(tap.of("state")) > n0 + 50, 5.0)  # the slave still reports
-        assert slave.lines("model 1 refused") or slave.lines("refused")
+        assert slave.lines("bad_term: model 1 refused") and slave.lines("model 2 refused")  # counted; logged at most 1/s
         assert slave.interrupt() == 0 and master.interrupt() == 0
         for n in (slave, master):
             assert "Traceback" not in n.text(), n.text()[-3000:]

@@ -85,6 +85,7 @@ def test_item1_a_slave_core_refuses_a_hostile_model_keeps_its_model_and_takes_th
     for mid, spec in enumerate(["stribeck(v_s=1e-300)", "coulomb(v_s=nan)"], start=1):
         assert not s.on_model(0.1 * mid, {"model_id": mid, "terms": ["mass", "damping", "stiffness", spec]})
         assert s.model.specs == ["mass", "damping", "stiffness"] and "refused" in s.model_error
+    assert [w.fault for w in s.drain_refusals()] == ["bad_term"] * 2  # counted by the node, by fault
     for i in range(50):  # SALS runs on the kept model: nothing raises
         s.step(1.0 + i * 0.001, SensorReading(1.0 + i * 0.001, 0.06, 5.0))
     assert s.on_model(2.0, {"model_id": 3, "terms": ["mass", "damping", "stiffness", "coulomb"]})
@@ -117,7 +118,7 @@ def test_item2_a_hostile_params_message_is_refused_counted_and_the_next_good_one
     _run_master(master, 0.0, 10)
     master.on_params(0.01, _params(terms_, theta))  # raised inside the 1 kHz loop before
     (ch, why), = master.drain_refusals()
-    assert ch == "params" and why.fault in ("implausible", "seq_jump", "model_mismatch", "bad_term", "future")
+    assert ch == "params" and why.fault in ("implausible", "seq_jump", "model_mismatch", "bad_term")
     assert master.vm.params_updates == 0 and master.vm.env_theta == [0.2, 10.0, 300.0]
     master.on_params(0.02, _params(["mass", "damping", "stiffness"], [0.4, 5.0, 500.0]))
     assert master.vm.params_updates == 1 and master.vm.env_theta == [0.4, 5.0, 500.0]
