@@ -64,7 +64,10 @@ class StepGuard:
     value alone), while a real gap (messages lost in a cut, a link whose delay
     dropped) is accepted as soon as the time since the last accepted value
     covers it: the bound grows at ``max_rate_hz``, above every legitimate
-    sender's rate, so a stream refused once catches up by itself. A restarted
+    sender's rate, so a stream refused once catches up by itself. The
+    answered command of a ``state`` (``cmd_seq``) is guarded the same way: one
+    state answering the newest command would trim the master's table of
+    commands sent and its model history for a whole round trip. A restarted
     sender (its liveliness token reappeared) starts again: :meth:`reset`.
     """
 
@@ -89,8 +92,11 @@ class StepGuard:
         return None
 
     def accept(self, t_s: float, value: int) -> None:
-        self.last = int(value)
-        self.last_t = t_s
+        """``value`` was accepted at ``t_s``. The time counts from when the value last *changed*: a number that
+        stands still (the command a holding slave answers during a cut) lets the bound grow meanwhile."""
+        if self.last is None or value != self.last:
+            self.last = int(value)
+            self.last_t = t_s
 
 
 def state_problem(msg: dict, servo) -> tuple[str, str] | None:

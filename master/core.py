@@ -65,6 +65,7 @@ class LinkStatus:
     stale_states: int = 0       # duplicated or reordered states ignored (seq not above the last one)
     unanswerable: int = 0       # states answering a command older than the table of commands sent keeps
     refused_states: int = 0     # decoded states refused as implausible (issue 13): counted by fault in `refusals`
+    foreign_answers: int = 0    # states answering a command this master never sent (an earlier master's)
 
 
 #: what the master learns from the slave, each marked stale while the slave is lost and until it comes again
@@ -123,6 +124,8 @@ class MasterController:
         self.refusals: list[tuple[str, semantic.Refusal]] = []
         self._state_seq_guard = semantic.StepGuard("state.seq", semantic.STATE_SEQ_MAX_STEP,
                                                    semantic.STATE_SEQ_MAX_RATE_HZ)
+        self._answer_guard = semantic.StepGuard("state.cmd_seq", semantic.CMD_SEQ_MAX_STEP,
+                                                semantic.CMD_SEQ_MAX_RATE_HZ)
         self._expected_model: Model = beliefs.model  # the terms the slave estimates: model_id 0, then change_model
         self.bad_commands = 0         # handle positions that were not finite: no command sent
 
@@ -165,6 +168,14 @@ class MasterController:
             return d[0][1]
         return None
 
+    def _peek_sent(self, seq: int) -> float | None:
+        """When command ``seq`` was sent, without trimming the table (seq numbers in it are consecutive)."""
+        d = self._sent
+        if not d:
+            return None
+        i = seq - d[0][0]
+        return d[i][1] if 0 <= i < len(d) and d[i][0] == seq else None
+
     # ---- messages from the slave ---------------------------------------------------
     def _refuse(self, channel: str, fault: str, detail: str) -> None:
         self.refusals.append((channel, semantic.Refusal(fault, detail)))
@@ -181,12 +192,22 @@ class MasterController:
         if seq <= self._last_state_seq:
             self.link.stale_states += 1
             return  # duplicate or reordered: never move the model backwards in time
+        k = int(msg["cmd_seq"])
         why = self._state_seq_guard.check(t_s, seq) if self._last_state_seq >= 0 else None
         if why is None:
             why = semantic.state_problem(msg, self.vm.beliefs.servo)
+        if k > self.seq:
+            # a command this master has not sent: the slave still answers a master before this one (its token came
+            # after the state), or the number is hostile; the state is used, its answer is not (and trims nothing)
+            self.link.foreign_answers += 1
+            k = -1
         if why is None:
-            k = int(msg["cmd_seq"])
-            ts = self.t_sent(k) if k >= 0 else None
+            if k >= 0:
+                # the answered command may move on by a bounded step only: a hostile one answering the newest command
+                # would empty the table of commands sent (t_sent pops what is older) for a whole round trip
+                why = self._answer_guard.check(t_s, k)
+        if why is None and k >= 0:
+            ts = self._peek_sent(k)  # not t_sent(): looking must not pop the table for a message still refused
             if ts is not None and ts + float(msg["cmd_age_s"]) > t_s + semantic.CLOCK_SLACK_S:
                 # the slave cannot have applied command k longer ago than it was sent: the answer would lie in the
                 # master's future and empty the model's history (eq. 1 lookups)
@@ -197,6 +218,8 @@ class MasterController:
             self._refuse("state", *why)
             return
         self._state_seq_guard.accept(t_s, seq)
+        if k >= 0:
+            self._answer_guard.accept(t_s, k)
         if self.slave_link == "unknown":
             self.slave_link = "up"
         self._clear_stale("state", t_s)
@@ -214,7 +237,6 @@ class MasterController:
         if cp is not None:
             self.vm.on_contact_position(float(cp))
             self._clear_stale("contact", t_s)  # a restarted slave sends none until it detected a contact again
-        k = int(msg["cmd_seq"])
         if k >= 0:
             ts = self.t_sent(k)
             sent = self._sent
@@ -254,6 +276,7 @@ class MasterController:
         """The slave's token reappeared: accept its state sequence from 0 again (protocol §3) and resync."""
         self._last_state_seq = -1
         self._state_seq_guard.reset()
+        self._answer_guard.reset()
         t = self._t if t_s is None else t_s
         if self.slave_link == "lost":
             self.slave_returns += 1

@@ -323,7 +323,7 @@ def run(args) -> int:
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,
                  "unanswerable": link.unanswerable, "max_round_trip_s": sc.link.max_round_trip_s,
-                 "refused_states": link.refused_states},
+                 "refused_states": link.refused_states, "foreign_answers": link.foreign_answers},
         "params_used": vm.params_updates, "params_rejected": master.params_rejected,
         "haptic": master.haptic.summary(), "bad_commands": master.bad_commands,
         "contact_updates": vm.contact_updates, "slave_link": master.slave_link_summary(),

@@ -237,6 +237,26 @@ def test_item5_a_state_answer_in_the_masters_future_is_refused():
     assert master.link.refused_states == 1 and master.last_answer_t is None
 
 
+def test_item5_a_state_answering_the_newest_command_cannot_empty_the_table_of_commands_sent():
+    _sc, _slave, master = _master()
+    for i in range(30_000):  # 30 s of commands at 100 Hz
+        master.step(i * 0.001, 0.0, 0.0)
+    for k in range(5):  # the slave answers commands 20 s old (a 10 s one-way link)
+        master.on_state(30.0 + k * 0.01, _state(k, 30.0 + k * 0.01, cmd_seq=1000 + k, watchdog="ok"))
+    assert master.link.rtt_s is not None and master.link.refused_states == 0
+    # a hostile state answering the newest command, one answering a command not sent yet; the legitimate go on
+    master.on_state(30.05, _state(5, 30.05, cmd_seq=master.seq, watchdog="ok"))
+    master.on_state(30.06, _state(6, 30.06, cmd_seq=master.seq + 1000, watchdog="ok"))
+    assert master.link.refused_states == 1 and master.link.foreign_answers == 1  # state used, its answer not
+    master.on_state(30.07, _state(7, 30.07, cmd_seq=1006, watchdog="ok"))
+    assert master.last_answer_t == pytest.approx(10.06)  # still in the table: nothing was trimmed
+    # a slave that held through a 10 s cut of the commands then answers a command 1 100 newer: accepted
+    for i in range(30_000, 40_000):
+        master.step(i * 0.001, 0.0, 0.0)
+    master.on_state(40.0, _state(8, 40.0, cmd_seq=2106, watchdog="ok"))
+    assert master.link.refused_states == 1 and master.last_answer_t == pytest.approx(21.06)
+
+
 def _jpeg():
     import cv2
 
