@@ -47,7 +47,7 @@ class Node:
         self._log = open(self.log_path, "w")
         if role in ("slave", "master") and "--record" not in args:
             args = [*args, "--no-record"]  # the nodes record by default; the figures here are without, unless asked
-        self.proc = subprocess.Popen([sys.executable, "-m", "common.cli", role, *args, "--stats", str(self.stats_path)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "common.app.cli", role, *args, "--stats", str(self.stats_path)],
                                      cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
 

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import csvgen  # noqa: E402
 
-from common import diagnose_cli as CLI  # noqa: E402
+from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Master and slave loop lateness at 1 kHz while state (and frames) stream, next to bare loops.
 
 One run, everything at the same time on this machine: a slave and a master
-node talking directly over loopback Zenoh, a bare ``common.rt.PeriodicLoop``
+node talking directly over loopback Zenoh, a bare ``common.shell.runtime.PeriodicLoop``
 doing no work (same sleep-then-spin policy and catch-up mode as the nodes),
 and with ``--busy`` also a pure busy-wait loop (spins the whole period; it
 takes most of a core, which on a 2-core machine makes everything else late,

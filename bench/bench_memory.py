@@ -100,7 +100,7 @@ def run_delay(delay_s: float, minutes: float, sample_s: float, src: Path, record
         for role in ("slave", "netem", "master"):
             logs[role] = open(wd / f"{role}.log", "w")
             procs[role] = subprocess.Popen(
-                [sys.executable, "-m", "common.cli", *argv[role], *rec, "--stats", str(wd / f"{role}.json")],
+                [sys.executable, "-m", "common.app.cli", *argv[role], *rec, "--stats", str(wd / f"{role}.json")],
                 cwd=src, stdout=logs[role], stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(src)))
             end = time.monotonic() + 60

@@ -42,8 +42,9 @@ def rss_kb(pid: int) -> int | None:
 def main() -> None:
     import zenoh
 
-    from common import rt, wire
-    from common.zenoh_util import make_config, publisher
+    from common import wire
+    from common.shell import runtime as rt
+    from common.shell.zenoh_session import make_config, publisher
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--delay", type=float, default=30.0)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import json, os, signal, struct, subprocess, sys, tempfile, time
-from common.recording import Recorder, read_recording
+from common.shell.recording import Recorder, read_recording
 def state(k):
     return {"v": 1, "seq": k, "echo_seq": k - 3, "t_slave_s": 1e-3 * k, "x_s_m": 1e-3 * k, "v_s_m_s": 0.01,
             "f_e_N": 1.25, "tau_Nm": 0.3, "contact": False, "theta": [1.0, 2.0, 3.0, 4.0]}  # 180 B of JSON
@@ -40,7 +40,7 @@ print(json.dumps({"bench": "write_image", "jpeg_bytes": 50_000, "us_per_image": 
                   "file_bytes_per_image": round(os.path.getsize(path) / 600)}))
 CHILD = """
 import mmap, struct, sys
-from common.recording import Recorder
+from common.shell.recording import Recorder
 with open(sys.argv[2], "r+b") as f:
     shared = mmap.mmap(f.fileno(), 8)
 with Recorder(sys.argv[1], node="slave", clock="virtual", flush_interval_s=0.5) as rec:

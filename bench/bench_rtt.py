@@ -7,7 +7,7 @@ two processes:
 * ``bare``: zenoh-python as in its examples: ``ping`` publishes 64 bytes at
   100 Hz, the other process's subscriber callback puts them back on ``pong``,
   and the round trip is measured in ``ping``'s callback.
-* ``stack``: the same through our transport layer: ``common.zenoh_util``'s
+* ``stack``: the same through our transport layer: ``common.shell.zenoh_session``'s
   configuration and publishers (QoS as the nodes publish), a ``cmd``
   ``wire.encode``'d, ``wire.decode``'d by the ponger, answered with an encoded
   ``state`` echoing its ``seq``, decoded by the pinger.
@@ -39,7 +39,7 @@ PONG = r"""
 import sys, time, threading, zenoh
 sys.path.insert(0, {root!r})
 mode, ep = sys.argv[1], sys.argv[2]
-from common.zenoh_util import make_config, Inbox, publisher
+from common.shell.zenoh_session import make_config, Inbox, publisher
 from common import wire
 if mode == "bare":
     conf = zenoh.Config()
@@ -70,7 +70,7 @@ def ping_pong(mode: str, seconds: float, rate_hz: float = 100.0) -> np.ndarray:
     import zenoh
 
     from common import wire
-    from common.zenoh_util import make_config, publisher
+    from common.shell.zenoh_session import make_config, publisher
 
     (port,) = free_ports(1)
     ep = f"tcp/127.0.0.1:{port}"
@@ -129,7 +129,7 @@ def ping_pong(mode: str, seconds: float, rate_hz: float = 100.0) -> np.ndarray:
 
 
 def nodes_rtt(seconds: float, spin_us: float = 250.0) -> tuple[np.ndarray, np.ndarray]:
-    from common.recording import read_recording
+    from common.shell.recording import read_recording
 
     wd = workdir("rtt")
     (port,) = free_ports(1)

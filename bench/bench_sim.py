@@ -13,8 +13,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import scenario  # noqa: E402
-from common.simulation import run  # noqa: E402
+from common.app import scenario  # noqa: E402
+from common.app.lockstep import run  # noqa: E402
 
 
 def main() -> None:

@@ -39,7 +39,7 @@ from _nodes import ROOT, Node, emit, free_ports, machine, wait_running, workdir
 import zenoh  # noqa: E402
 
 from common import wire  # noqa: E402
-from common.zenoh_util import make_config  # noqa: E402
+from common.shell.zenoh_session import make_config  # noqa: E402
 
 
 class States:
@@ -130,7 +130,7 @@ def bench_real(wd, gap: float, fault: str, trials: int) -> dict:
     slave = Node("slave", ["--robot", robot, "--listen", f"tcp/127.0.0.1:{pa}", "--state-rate", "1000", "--watchdog",
                            f"{gap:g}", "--status-every", "0"], wd, name=f"slave-{fault}")
     log = open(wd / f"netem-{fault}.log", "w")
-    netem = subprocess.Popen([sys.executable, "-m", "common.cli", "netem", "--robot", robot, "--slave-connect",
+    netem = subprocess.Popen([sys.executable, "-m", "common.app.cli", "netem", "--robot", robot, "--slave-connect",
                               f"tcp/127.0.0.1:{pa}", "--master-listen", f"tcp/127.0.0.1:{pb}", "--control", "-",
                               "--status-every", "0"], cwd=ROOT, stdin=subprocess.PIPE, stdout=log,
                              stderr=subprocess.STDOUT, text=True)

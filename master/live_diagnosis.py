@@ -21,7 +21,7 @@ from __future__ import annotations
 import threading
 import time
 
-from common import rt
+from common.shell import runtime as rt
 
 __all__ = ["LiveDiagnosis", "diagnose_arrays"]
 
@@ -33,7 +33,7 @@ def diagnose_arrays(t, x, f, model_specs) -> dict:
     import numpy as np
 
     from common import diagnosis as D
-    from common import diagnose_cli
+    from common.app import diagnose_cmd as diagnose_cli
 
     t0 = time.perf_counter()
     t = np.asarray(t, float)

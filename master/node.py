@@ -14,7 +14,7 @@ is printed in the periodic status lines and kept in the stats.
 
 ``--record DIR`` writes ``DIR/master.mcap`` (every message sent and received,
 one channel per key), and at exit ``DIR/master_log.npz`` with the 1 kHz
-series of ``common.simulation.MASTER_COLUMNS`` plus ``sent_t`` (the send time
+series of ``common.app.lockstep.MASTER_COLUMNS`` plus ``sent_t`` (the send time
 of command k at index k), from which ``teleop demo`` computes the same
 metrics as ``teleop sim``; plus ``DIR/master_stats.json``.
 
@@ -42,9 +42,11 @@ import math
 import sys
 from pathlib import Path
 
-from common import rt, wire
-from common import scenario as scenario_mod
-from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe, publisher
+from common import wire
+from common.shell import runtime as rt
+from common.app import scenario as scenario_mod
+from common.shell.zenoh_session import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe
+from common.shell.zenoh_session import publisher
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -103,7 +105,7 @@ def _overrides(args) -> dict:
 def run(args) -> int:
     import zenoh
 
-    from common.simulation import MASTER_COLUMNS, _stiffness_of, build
+    from common.app.lockstep import MASTER_COLUMNS, _stiffness_of, build
 
     loaded = scenario_mod.load_for_node("master", args.robot, args.scenario, _overrides(args))
     if loaded is None:

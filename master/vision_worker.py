@@ -45,7 +45,8 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common import rt, wire
+from common import wire
+from common.shell import runtime as rt
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -196,7 +197,7 @@ class VisionWorker:
     ``on_result(frame, jpeg)`` (optional) is called in the worker's thread for
     every frame that gave an overlay, with a :class:`FrameSummary` and the
     overlaid frame as JPEG (``None`` unless ``want_jpeg`` or it was recorded).
-    ``recorder`` (a ``common.recording.Recorder``, which is thread-safe)
+    ``recorder`` (a ``common.shell.recording.Recorder``, which is thread-safe)
     receives every ``record_every``-th overlaid frame as
     ``foxglove.CompressedImage`` on ``topic``.
     """

@@ -48,8 +48,9 @@ import threading
 import time
 from pathlib import Path
 
-from common import rt, wire
-from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, describe, make_config, publisher
+from common import wire
+from common.shell import runtime as rt
+from common.shell.zenoh_session import Inbox, LivelinessWatch, add_zenoh_arguments, describe, make_config, publisher
 
 DEFAULT_MASTER_LISTEN = "tcp/127.0.0.1:7448"
 DEFAULT_SLAVE_CONNECT = "tcp/127.0.0.1:7447"
@@ -173,7 +174,7 @@ def run(args) -> int:
     inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake)
     rec = None
     if args.record:
-        from common.recording import Recorder
+        from common.shell.recording import Recorder
 
         Path(args.record).mkdir(parents=True, exist_ok=True)
         rec = Recorder(Path(args.record) / "netem.mcap", node="netem", clock="monotonic",

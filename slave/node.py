@@ -6,7 +6,7 @@ same scenario files as ``teleop sim``). One thread owns the hardware and the
 loop; Zenoh callbacks only put the received bytes into an inbox that the loop
 drains at the start of every period.
 
-Per period (1 kHz, ``common.rt.PeriodicLoop`` on the monotonic clock; with
+Per period (1 kHz, ``common.shell.runtime.PeriodicLoop`` on the monotonic clock; with
 simulated hardware a period the loop wakes up late for is caught up, not
 skipped, since the simulated arm lives in tick time):
 drain commands and model changes (decoded with ``wire.decode``; a bad one is
@@ -30,9 +30,11 @@ import threading
 import time
 from pathlib import Path
 
-from common import rt, wire
-from common import scenario as scenario_mod
-from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe, publisher
+from common import wire
+from common.shell import runtime as rt
+from common.app import scenario as scenario_mod
+from common.shell.zenoh_session import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe
+from common.shell.zenoh_session import publisher
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -94,7 +96,7 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
 
     rec = None
     if record_path:
-        from common.recording import Recorder
+        from common.shell.recording import Recorder
 
         rec = Recorder(record_path, node="slave-camera", clock="monotonic")
     cam = SimCamera(fps=rate_hz, seed=seed)
@@ -170,7 +172,7 @@ class _Camera:
 def run(args) -> int:
     import zenoh
 
-    from common.simulation import build
+    from common.app.lockstep import build
     from slave.hal import Lifecycle
     from slave.simulated import SimulatedHardware  # the default back-end
 
@@ -189,7 +191,7 @@ def run(args) -> int:
             return 2
         slave.p.stale_after_s = float(args.stale_after)
     stop = rt.StopFlag().install()
-    # simulated hardware lives in tick time: late periods are caught up, not skipped (see common.rt)
+    # simulated hardware lives in tick time: late periods are caught up, not skipped (see common.shell.runtime)
     loop = rt.PeriodicLoop(dt, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=isinstance(hw, SimulatedHardware))
     clock = loop.now
     conf = config_from_args(args, default_listen=[DEFAULT_LISTEN])

@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from common import wire
-from common.zenoh_util import make_config
+from common.shell.zenoh_session import make_config
 from nodes_util import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F401  (re-exported for the tests)
 
 import zenoh
@@ -41,7 +41,7 @@ def ep(port: int) -> str:
 
 
 class Node(Proc):
-    """``python -m common.cli ROLE ARGS`` with stdout+stderr in ``DIR/NAME.log``; ``control``: netem's input."""
+    """``python -m common.app.cli ROLE ARGS`` with stdout+stderr in ``DIR/NAME.log``; ``control``: netem's input."""
 
     poll_s = 0.005  # reaction times are measured from when a line is seen
 

@@ -54,7 +54,7 @@ class Proc:
         self.name = name or role
         self.log_path = Path(log_dir) / f"{self.name}.log"
         self._log = open(self.log_path, "w")
-        argv = [sys.executable, "-m", "common.cli", role, *args]
+        argv = [sys.executable, "-m", "common.app.cli", role, *args]
         self.proc = subprocess.Popen((prefix or []) + argv, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL, text=True,
                                      cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from common.cli import build_parser
+from common.app.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -130,7 +130,7 @@ def test_compose_endpoints_chain_master_to_netem_to_slave_with_the_demo_defaults
     assert netem.slave_connect == ["tcp/slave:7447"] and netem.master_listen == ["tcp/0.0.0.0:7448"]
     assert master.connect == ["tcp/netem:7448"] and not master.scout
     # the demo's defaults
-    from common.demo import add_arguments
+    from common.app.demo import add_arguments
     import argparse
     demo = argparse.ArgumentParser()
     add_arguments(demo)

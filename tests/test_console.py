@@ -49,8 +49,8 @@ class _Clock:
 
 @pytest.fixture()
 def console_on_a_core():
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
     from master.console import Console, DrivenOperator
 
     sc = scenario_mod.load("quick", {})
@@ -205,12 +205,12 @@ def test_console_in_headless_chromium_during_a_demo_adds_an_effect_that_reaches_
         pytest.skip(reason)
     from playwright.sync_api import sync_playwright
 
-    from common.recording import read_recording
+    from common.shell.recording import read_recording
 
     (cport,) = free_ports(1)
     robot = robot_id("con")
     out = tmp_path / "demo"
-    demo = subprocess.Popen([sys.executable, "-m", "common.cli", "demo", "--delay", "1", "--duration", "60",
+    demo = subprocess.Popen([sys.executable, "-m", "common.app.cli", "demo", "--delay", "1", "--duration", "60",
                              "--scenario", "coulomb", "--console", str(cport), "--out", str(out), "--quiet",
                              "--no-plots", "--robot", robot], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)

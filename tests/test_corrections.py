@@ -1,8 +1,8 @@
 """The master's on-line corrections, checked by simulation (section 3 of the paper)."""
 import pytest
 
-from common import scenario
-from common.sim_cli import simulate
+from common.app import scenario
+from common.app.sim_cmd import simulate
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def test_eq1_with_the_printed_sign_doubles_the_error_instead(runs):
 
 
 def test_contact_step_moves_the_virtual_environment_to_the_slaves_contact_position():
-    from common.simulation import run
+    from common.app.lockstep import run
     sc = scenario.load("quick", {"correction": "geometric", "duration_s": 12.0})
     r = run(sc)
     rest = r.master["env_rest_m"]

@@ -20,7 +20,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import csvgen  # noqa: E402
 
-from common import diagnose_cli as CLI  # noqa: E402
+from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -276,14 +276,14 @@ def test_missing_column_is_refused_naming_the_column(tmp_path, capsys):
 def test_refusal_exit_status_is_2_from_the_command_line(tmp_path):
     path = tmp_path / "bad.csv"
     path.write_text("t,x,f\n0.000,0,0\n0.002,0,0\n0.001,0,0\n")
-    p = subprocess.run([sys.executable, "-m", "common.diagnose_cli", str(path)], cwd=ROOT, capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "common.app.diagnose_cmd", str(path)], cwd=ROOT, capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2
     assert p.stderr.strip().count("\n") == 0 and "row 3" in p.stderr and "column 't'" in p.stderr
 
 
 def test_teleop_cli_wires_diagnose_as_a_subcommand(tmp_path, capsys):
-    cli = pytest.importorskip("common.cli")
+    cli = pytest.importorskip("common.app.cli")
     path = csv_file(tmp_path, ["coulomb"])
     rc = cli.main(["diagnose", str(path), "--json", "--no-report"])
     out, err = capsys.readouterr()
@@ -319,7 +319,7 @@ def test_long_records_show_progress_on_stderr(tmp_path, capsys, monkeypatch):
 
 
 def test_mcap_recording_state_topic_is_read(tmp_path, capsys):
-    recording = pytest.importorskip("common.recording")
+    recording = pytest.importorskip("common.shell.recording")
     r = record(["coulomb"])
     path = tmp_path / "run.mcap"
     with recording.Recorder(path, node="slave", clock="virtual") as rec:
@@ -349,8 +349,8 @@ def test_impact_spikes_at_contact_are_reported_and_left_out_of_the_fit():
 
 
 def test_the_simulators_cubic_stiffness_scenario_is_diagnosed_as_cubic_stiffness(tmp_path, capsys):
-    cli = pytest.importorskip("common.cli")
-    pytest.importorskip("common.simulation")
+    cli = pytest.importorskip("common.app.cli")
+    pytest.importorskip("common.app.lockstep")
     out = tmp_path / "sim"
     rc = cli.main(["sim", "--scenario", "cubic_stiffness", "--duration", "60", "--delay", "1", "--out", str(out),
                    "--no-plots", "--quiet"])

@@ -23,7 +23,7 @@ import pytest
 
 from common import wire
 from common.control import LIMIT_FORCE, LIMIT_POSITION, LIMIT_VELOCITY
-from common.recording import read_recording, recording_info
+from common.shell.recording import read_recording, recording_info
 from faults_util import Commander, Node, Router, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
 from nodes_util import read_json
 
@@ -120,8 +120,8 @@ def test_core_a_burst_of_late_commands_is_refused_a_steady_slower_link_is_follow
 
 
 def test_core_the_master_keeps_the_virtual_force_when_the_slave_is_lost_fades_direct_mode_and_resyncs_piece_by_piece():
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
 
     def master_for(correction):
         sc = scenario_mod.load("paper", {"correction": correction})
@@ -507,7 +507,7 @@ def test_a_restarted_zenoh_router_is_rejoined_by_slave_and_master_which_hold_and
 # ---------------------------------------------------------------------------------------------------------------
 # recording: SIGKILL leaves a readable file up to the last flush; a full disk stops recording, not control
 
-FLUSH_S = 0.5  # common.recording.Recorder's flush interval
+FLUSH_S = 0.5  # common.shell.recording.Recorder's flush interval
 
 
 def _last_status_t(node) -> float:
@@ -686,8 +686,8 @@ def test_commands_outside_the_workspace_or_too_fast_are_clamped_by_the_slave_and
 
 def test_a_command_oscillating_faster_than_the_rate_limit_never_drives_the_arm_faster_than_the_limit():
     """Core level, lock-step: the slave's controller on the simulated arm, commands at 100 Hz."""
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
 
     sc = scenario_mod.load("paper")
     hw, slave, _, _ = build(sc)

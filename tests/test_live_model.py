@@ -1,8 +1,8 @@
 """Live path of the diagnosis in lock-step simulation: add an effect to the running model."""
 import pytest
 
-from common import scenario
-from common.sim_cli import simulate
+from common.app import scenario
+from common.app.sim_cmd import simulate
 
 
 def test_adding_the_hidden_coulomb_term_while_running_makes_the_force_error_fall():

@@ -52,8 +52,8 @@ def run30(tmp_path_factory):
 
 def test_the_masters_tables_are_sized_from_max_round_trip_x_rate_and_a_longer_round_trip_is_counted_not_used():
     """Core level: what the master keeps for aligning answers is max_round_trip_s x each rate, no more."""
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
     from master.vision_worker import VisionWorker
 
     sc = scenario_mod.load("paper", {"link.max_round_trip_s": 2.0})
@@ -78,8 +78,8 @@ def test_the_masters_tables_are_sized_from_max_round_trip_x_rate_and_a_longer_ro
 
 @pytest.mark.usefixtures("run30")  # started first: its round trip overlaps this test
 def test_lock_step_at_60s_one_way_identifies_the_environment_and_its_link_holds_delay_x_rate_messages():
-    from common import scenario as scenario_mod
-    from common.sim_cli import simulate
+    from common.app import scenario as scenario_mod
+    from common.app.sim_cmd import simulate
 
     sc = scenario_mod.load("paper", {"link.delay_s": 60.0, "duration_s": 240.0})
     m = simulate(sc, None, plots=False)

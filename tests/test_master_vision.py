@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from common import wire
-from common.recording import read_recording, recording_info
-from common.zenoh_util import make_config
+from common.shell.recording import read_recording, recording_info
+from common.shell.zenoh_session import make_config
 from nodes_util import Proc, free_ports, processes, read_json, robot_id
 
 zenoh = pytest.importorskip("zenoh")

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from common import wire
-from common.recording import read_recording, recording_info
-from common.zenoh_util import make_config
+from common.shell.recording import read_recording, recording_info
+from common.shell.zenoh_session import make_config
 from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
 
 zenoh = pytest.importorskip("zenoh")
@@ -50,12 +50,12 @@ FORCE_RMS_TOLERANCE_REL = 0.5
 
 @pytest.mark.slow
 def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_matches_teleop_sim(tmp_path):
-    from common import scenario as scenario_mod
-    from common.sim_cli import simulate
+    from common.app import scenario as scenario_mod
+    from common.app.sim_cmd import simulate
 
     out = tmp_path / "demo"
     robot = robot_id("demo")
-    cmd = [sys.executable, "-m", "common.cli", "demo", "--delay", f"{DEMO_DELAY_S:g}", "--duration",
+    cmd = [sys.executable, "-m", "common.app.cli", "demo", "--delay", f"{DEMO_DELAY_S:g}", "--duration",
            f"{DEMO_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--robot", robot,
            "--frames", "0", "--no-console"]  # the same run as the sim's: no camera hold (tested in test_master_vision)
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -100,7 +100,7 @@ def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_ma
         assert info["truncated"] is False
         for k in keys:
             assert info["topics"].get(f"teleop/{robot}/{k}", 0) > 10, (node, k, info["topics"])
-    exp = subprocess.run([sys.executable, "-m", "common.cli", "export", str(out), "--csv"], cwd=ROOT,
+    exp = subprocess.run([sys.executable, "-m", "common.app.cli", "export", str(out), "--csv"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert exp.returncode == 0, exp.stderr
     state_csv = next((out / "csv").glob("master__*_state.csv"))

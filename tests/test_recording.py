@@ -23,18 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 from mcap.reader import make_reader
 
-from common.recording import (
-    COMPRESSED_IMAGE_SCHEMA_NAME,
-    Recorder,
-    export_csv,
-    read_recording,
-    recording_info,
-)
-from common.recording import _info_from_scan  # the path taken for truncated files
+from common.shell.recording import COMPRESSED_IMAGE_SCHEMA_NAME, Recorder, export_csv, read_recording, recording_info
+from common.shell.recording import _info_from_scan  # the path taken for truncated files
 
 STATE = "teleop/r1/state"
 CMD = "teleop/r1/cmd"
@@ -258,7 +251,7 @@ def test_a_recording_cut_at_random_offsets_reads_up_to_its_last_flush(draw):
 
 
 def test_with_an_mcap_that_cannot_close_a_chunk_on_demand_records_are_unchunked_and_still_survive_a_cut(monkeypatch):
-    import common.recording as recording
+    import common.shell.recording as recording
 
     monkeypatch.setattr(recording, "_WRITER_CAN_CLOSE_CHUNK", False)  # mcap-python < 1.6
     buf = io.BytesIO()
@@ -317,7 +310,7 @@ def test_the_recorder_flushes_each_flush_interval_of_node_time_even_in_virtual_t
 
 _CHILD = r"""
 import mmap, struct, sys
-from common.recording import Recorder
+from common.shell.recording import Recorder
 path, progress = sys.argv[1], sys.argv[2]
 with open(progress, "r+b") as f:
     shared = mmap.mmap(f.fileno(), 8)
@@ -402,7 +395,7 @@ def _record_until_failed(rec: Recorder, n: int = 20_000) -> int:
 
 def test_a_full_disk_stops_the_recording_without_raising_and_says_so_once(caplog):
     disk = FillingDisk(capacity=6000)
-    with caplog.at_level(logging.ERROR, logger="common.recording"):
+    with caplog.at_level(logging.ERROR, logger="common.shell.recording"):
         rec = Recorder(disk, node="slave", clock="virtual", flush_interval_s=0.05)
         k = _record_until_failed(rec)
         for j in range(100):

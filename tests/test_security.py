@@ -26,7 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from common import certs_cli, security
+from common.app import certs_cmd as certs_cli
+from common.shell import security
 
 pytestmark = pytest.mark.network
 
@@ -365,7 +366,7 @@ def test_netem_forwards_both_ways_with_its_own_identity(pki, parties):
     ep_slave, ep_netem = f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
     slave = parties("slave", slave_spec(pki, ep_slave)).wait_ready()
     netem = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "netem", "--robot", ROBOT, "--delay", "0.05", "--status-every", "0",
+        [sys.executable, "-m", "common.app.cli", "netem", "--robot", ROBOT, "--delay", "0.05", "--status-every", "0",
          "--duration", "20", "--master-zenoh-config", ours(pki, "netem-master.json5"),
          "--slave-zenoh-config", ours(pki, "netem-slave.json5"),
          "--master-listen", ep_netem, "--slave-connect", ep_slave],
@@ -430,8 +431,8 @@ def test_deploy_examples_are_what_the_code_generates(tmp_path):
     made = security.write_deploy_examples(tmp_path)
     for p in made:
         shipped = ROOT / "deploy" / p.name
-        assert shipped.is_file(), f"deploy/{p.name} missing: python -m common.security deploy"
-        assert shipped.read_text() == p.read_text(), f"deploy/{p.name} is stale: python -m common.security deploy"
+        assert shipped.is_file(), f"deploy/{p.name} missing: python -m common.shell.security deploy"
+        assert shipped.read_text() == p.read_text(), f"deploy/{p.name} is stale: python -m common.shell.security deploy"
 
 
 def test_the_acl_lets_the_master_command_and_the_slave_report_nothing_else():

@@ -1,7 +1,7 @@
 """The 1 kHz series a node keeps for its report: bounded memory on long runs, readable after a kill;
 and every node run leaves a recording unless told not to.
 
-``common.series.SeriesLog`` spills full chunks to a folder from a writer thread
+``common.shell.series.SeriesLog`` spills full chunks to a folder from a writer thread
 and writes the ``.npz`` column by column at exit; a node killed meanwhile
 leaves whole chunks that ``read_spill`` reads back; a spill that fails (a full
 disk) is said once and later rows are dropped and counted, never kept in
@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from common.series import SeriesLog, read_spill
+from common.shell.series import SeriesLog, read_spill
 from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id
 
 COLS = ("t", "x", "f")
@@ -135,7 +135,7 @@ def test_a_node_run_without_record_still_leaves_a_recording_and_no_record_leaves
     err = [ln for ln in c.text().splitlines() if "error" in ln]
     assert len(err) == 1 and "--record" in err[0] and "Not a directory" in err[0], c.text()[-500:]
     # a default folder that cannot be made costs the recording, not the run
-    p = subprocess.run([sys.executable, "-m", "common.cli", "slave", "--robot", r2, "--listen",
+    p = subprocess.run([sys.executable, "-m", "common.app.cli", "slave", "--robot", r2, "--listen",
                         f"tcp/127.0.0.1:{pd}", *common], cwd=ROOT, capture_output=True, text=True, timeout=60,
                        env=dict(os.environ, TELEOP_RUNS_DIR=str(blocked / "runs")))
     assert p.returncode == 0, p.stderr[-800:]
@@ -150,7 +150,7 @@ def test_teleop_export_series_writes_the_npz_or_a_killed_nodes_spill_folder_as_c
     m = SeriesLog(COLS)
     _fill(m, 300)
     m.save_npz(run / "master_log.npz", dt_s=0.001, sent_t=np.arange(3.0))
-    p = subprocess.run([sys.executable, "-m", "common.cli", "export", str(run), "--series"], cwd=ROOT,
+    p = subprocess.run([sys.executable, "-m", "common.app.cli", "export", str(run), "--series"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     slave = np.genfromtxt(run / "csv" / "slave_log.csv", delimiter=",", names=True)

@@ -5,10 +5,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from common import scenario
-from common.scenario import ScenarioError
-from common.sim_cli import simulate
-from common.simulation import run
+from common.app import scenario
+from common.app.scenario import ScenarioError
+from common.app.sim_cmd import simulate
+from common.app.lockstep import run
 from tests.conftest import TEELOP
 
 

@@ -4,8 +4,8 @@ import subprocess
 
 import pytest
 
-from common import scenario
-from common.sim_cli import simulate
+from common.app import scenario
+from common.app.sim_cmd import simulate
 from tests.conftest import TEELOP
 
 
@@ -36,7 +36,7 @@ def test_overlay_error_falls_after_correction(cam_run):
 
 def test_overlaid_frames_are_part_of_the_recording(cam_run):
     out, _ = cam_run
-    from common.recording import read_recording, recording_info
+    from common.shell.recording import read_recording, recording_info
     info = recording_info(out / "overlay.mcap")
     assert info["message_count"] > 10
     rec = next(iter(read_recording(out / "overlay.mcap")))

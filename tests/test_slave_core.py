@@ -253,8 +253,8 @@ def test_a_non_finite_reading_never_leaves_the_slave_and_stops_motion():
 
 
 def test_force_spikes_and_saturation_do_not_spoil_sals_or_move_the_object():
-    from common import scenario
-    from common.simulation import run
+    from common.app import scenario
+    from common.app.lockstep import run
     sc = scenario.load("quick", {"duration_s": 30.0, "sensors.outlier_rate": 0.002, "sensors.outlier_N": 30.0,
                                  "sensors.force_range_N": 8.0})
     r = run(sc)
@@ -268,8 +268,8 @@ def test_force_spikes_and_saturation_do_not_spoil_sals_or_move_the_object():
 
 
 def test_the_simulated_drive_switches_the_torque_off_and_brakes_when_the_servo_stops_writing():
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
 
     hw, _, _, _ = build(scenario_mod.load("paper"))
     hw.configure()
@@ -286,8 +286,8 @@ def test_the_simulated_drive_switches_the_torque_off_and_brakes_when_the_servo_s
 
 def test_after_skipped_periods_the_servo_starts_again_from_the_arm_without_a_kick():
     """A 0.382 s gap in the loop while tracking: the jump must not read as a velocity spike."""
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import build
 
     hw, slave, _, _ = build(scenario_mod.load("paper"))
     hw.configure()

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from common import scenario
+from common.app import scenario
 from master import vision as V
 from slave import camera as C
 from slave.camera import SimCamera, encode_jpeg

@@ -11,9 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from . import metrics as metrics_mod
-from . import report
-from . import scenario as scenario_mod
+from common import metrics as metrics_mod
+from common.app import run_report as report, scenario as scenario_mod
 
 
 def add_arguments(p) -> None:
@@ -60,7 +59,7 @@ def overrides_from(args) -> dict:
 
 def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
     """Run one scenario and write its outputs to ``out``; returns metrics."""
-    from .simulation import MASTER_COLUMNS, SLAVE_COLUMNS, run
+    from common.app.lockstep import MASTER_COLUMNS, SLAVE_COLUMNS, run
 
     r = run(sc, progress=progress, eq1_sign=eq1_sign)
     m, aligned = metrics_mod.compute(
@@ -108,7 +107,7 @@ def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True
 
 def _write_frames(out: Path, frames) -> list[str]:
     """The overlaid frames: an MCAP recording (foxglove.CompressedImage) and two stills for the page."""
-    from .recording import Recorder
+    from common.shell.recording import Recorder
 
     kept = [f for f in frames if f.jpeg is not None]
     with Recorder(out / "overlay.mcap", node="sim-master", clock="virtual") as rec:

@@ -16,7 +16,7 @@ Makes, with the ``openssl`` command-line tool (no Python dependency):
   entry (Zenoh checks the name in the endpoint a node connects to against
   the listening node's certificate).
 * ``DIR/<role>.json5``: the Zenoh configuration of each node
-  (:func:`common.security.write_configs`; ``--zenoh-config FILE``).
+  (:func:`common.shell.security.write_configs`; ``--zenoh-config FILE``).
 
 Keys are written with mode 0600. See ``docs/security.md``.
 """
@@ -61,7 +61,7 @@ class CertError(Exception):
 
 def common_name(role: str, robot: str) -> str:
     """The certificate common name of a role: ``teleop-<role>-<robot>``."""
-    from common import security
+    from common.shell import security
 
     return security.common_name(role, robot)
 
@@ -174,7 +174,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from common import security
+    from common.shell import security
 
     hosts = list(args.hosts)
     for h in (args.slave_host, args.router_host):

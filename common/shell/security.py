@@ -241,6 +241,6 @@ def write_deploy_examples(out_dir) -> list[Path]:
     return write_configs(out_dir, **DEPLOY_PLACEHOLDERS)
 
 
-if __name__ == "__main__":  # pragma: no cover - python -m common.security deploy
+if __name__ == "__main__":  # pragma: no cover - python -m common.shell.security deploy
     for p in write_deploy_examples(sys.argv[1] if len(sys.argv) > 1 else "deploy"):
         print(p)

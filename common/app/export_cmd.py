@@ -3,12 +3,12 @@
 ``teleop export RUN --csv`` writes one CSV per recorded key (camera frames
 excepted) into ``RUN/csv/`` (or ``--out DIR``): ``<node>__<key>.csv`` with a
 ``t`` column (the recording node's clock, s) and the message's numeric fields
-flattened (``common.recording.export_csv``); they load with
+flattened (``common.shell.recording.export_csv``); they load with
 ``numpy.genfromtxt(path, delimiter=",", names=True)`` or ``pandas.read_csv``.
 ``--info`` prints what each recording holds instead. ``--series`` also writes
 the node's 1 kHz series as ``<node>_log.csv``: from ``<node>_log.npz``, or,
 for a node that was killed before it could write it, from the whole chunks of
-its spill folder ``<node>_log.spill/`` (``common.series.read_spill``).
+its spill folder ``<node>_log.spill/`` (``common.shell.series.read_spill``).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def _series(where: Path, out: Path) -> list[Path]:
     """<node>_log.csv from each <node>_log.npz in ``where``, or from <node>_log.spill/ where there is no npz."""
     import numpy as np
 
-    from common.series import read_spill
+    from common.shell.series import read_spill
 
     written = []
     found = {p.stem: p for p in sorted(where.glob("*_log.npz"))}
@@ -71,7 +71,7 @@ def _sources(run: Path) -> tuple[Path, list[Path]]:
 
 
 def run(args) -> int:
-    from common.recording import export_csv, recording_info
+    from common.shell.recording import export_csv, recording_info
 
     src = Path(args.run)
     where, files = _sources(src)

@@ -24,9 +24,9 @@ from slave.contact import ContactParams
 from slave.servo import SalsParams
 from slave.simulated import SensorParams
 
-from .control import ServoParams
-from .physics import ArmParams
-from .terms import BASE_TERMS, Model
+from common.control import ServoParams
+from common.physics import ArmParams
+from common.terms import BASE_TERMS, Model
 
 HIDDEN_EFFECTS = ("coulomb", "hunt_crossley", "cubic_stiffness", "quadratic_damping")
 
@@ -201,7 +201,7 @@ class Scenario:
 
 
 def available() -> list[str]:
-    return sorted(p.name[:-5] for p in resources.files("common.scenarios").iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in resources.files("common.app.scenarios").iterdir() if p.name.endswith(".toml"))
 
 
 def _read_toml(name_or_path: str) -> tuple[dict, str]:
@@ -209,7 +209,7 @@ def _read_toml(name_or_path: str) -> tuple[dict, str]:
     if p.suffix == ".toml" and p.exists():
         text, label = p.read_text(), str(p)
     else:
-        res = resources.files("common.scenarios") / f"{name_or_path}.toml"
+        res = resources.files("common.app.scenarios") / f"{name_or_path}.toml"
         if not res.is_file():
             raise ScenarioError(f"no scenario {name_or_path!r}: not a file, and not one of {', '.join(available())}")
         text, label = res.read_text(), name_or_path
@@ -310,7 +310,7 @@ def load_for_node(node: str, robot: str, name_or_path: str, overrides: dict | No
     """A node's robot id and scenario, or ``None`` after one line ``teleop NODE: error: ...`` on stderr."""
     import sys
 
-    from . import wire
+    from common import wire
 
     try:
         return wire.check_robot_id(robot), load(name_or_path, overrides)

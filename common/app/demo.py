@@ -45,7 +45,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import scenario as scenario_mod
+from common.app import scenario as scenario_mod
 
 
 def add_arguments(p) -> None:
@@ -101,11 +101,11 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child
 
 
 class Node:
-    """One child process: ``python -m common.cli ROLE ...``, stderr to a log file."""
+    """One child process: ``python -m common.app.cli ROLE ...``, stderr to a log file."""
 
     def __init__(self, role: str, argv: list[str], log_path: Path):
         self.role = role
-        self.argv = [sys.executable, "-m", "common.cli", role, *argv]
+        self.argv = [sys.executable, "-m", "common.app.cli", role, *argv]
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -262,9 +262,9 @@ def report(out: Path, *, delay_s: float, scenario: str, plots: bool = True, wall
     """metrics.json + CSV + plots from the recorded node logs (same definitions as teleop sim)."""
     import numpy as np
 
-    from . import metrics as metrics_mod
-    from . import report as report_mod
-    from .simulation import MASTER_COLUMNS, SLAVE_COLUMNS
+    from common import metrics as metrics_mod
+    from common.app import run_report as report_mod
+    from common.app.lockstep import MASTER_COLUMNS, SLAVE_COLUMNS
 
     rec = out / "recording"
     ml = np.load(rec / "master_log.npz")
@@ -362,7 +362,7 @@ def _vision_metrics(rec: Path, m: dict, sc) -> dict | None:
 def _overlay_stills(rec: Path, out: Path, robot: str) -> list[str]:
     """overlay_before.jpg / overlay_after.jpg from the overlaid frames in master.mcap (as teleop sim --camera)."""
     try:
-        from .recording import read_recording
+        from common.shell.recording import read_recording
 
         before = after = None
         for r in read_recording(rec / "master.mcap", [f"teleop/{robot}/overlay"]):

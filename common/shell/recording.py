@@ -264,7 +264,7 @@ class Recorder:
         self.started = started
         with self._lock:
             try:
-                self._writer.start(profile="", library="teleop-vpm common.recording")
+                self._writer.start(profile="", library="teleop-vpm common.shell.recording")
                 self._writer.add_metadata(METADATA_NAME, meta)
                 self._stream.flush()  # a file killed right away still has a valid head
             except OSError as exc:

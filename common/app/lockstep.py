@@ -22,9 +22,9 @@ from netem.shaper import ChannelShaper, ShapeConfig
 from slave.servo import SlaveController, SlaveParams
 from slave.simulated import SimulatedHardware
 
-from . import wire
-from .physics import ArmParams
-from .scenario import Scenario
+from common import wire
+from common.physics import ArmParams
+from common.app.scenario import Scenario
 
 MASTER_COLUMNS = ("t", "x_m", "xd_m", "x_v", "f_v", "f_reflected", "v_contact", "cmd_seq", "target_N", "geo_offset_m",
                   "env_rest_m", "k_v")

@@ -4,7 +4,7 @@ DATA is a CSV with a header row: ``t`` (s), ``x`` (m, tool position along the
 contact axis, increasing into the environment), ``f`` (N, contact force,
 positive when pushing), optionally ``xd`` (m/s) and ``xdd`` (m/s²); other
 columns are ignored (the simulator's ``slave.csv`` works as it is). An MCAP
-recording (``.mcap``) is read through ``common.recording``: topic
+recording (``.mcap``) is read through ``common.shell.recording``: topic
 ``teleop/<robot>/state``, fields ``x_s`` and ``f_s``.
 
 Examples::
@@ -32,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common import diagnosis as D
-from common import terms as T
+from common import diagnosis as D, terms as T
 
 try:  # the teleop CLI's error type (one line, exit status 2)
-    from common.cli import UserError
+    from common.app.cli import UserError
 except Exception:  # pragma: no cover - standalone use
     class UserError(Exception):
         pass
@@ -189,7 +188,7 @@ def _field(msg, name):
 
 def read_mcap(path, robot: str | None = None) -> dict:
     try:
-        from common.recording import read_recording
+        from common.shell.recording import read_recording
     except ImportError:
         raise UserError(f"{path}: reading MCAP recordings needs common/recording.py (read_recording)") from None
     pat = re.compile(r"^teleop/([^/]+)/state$")

@@ -49,7 +49,7 @@ import time
 from array import array
 from pathlib import Path
 
-from .series import SeriesLog  # noqa: F401  (the nodes use rt.SeriesLog)
+from common.shell.series import SeriesLog
 
 __all__ = ["PeriodicLoop", "LatenessStats", "prepare_process", "bare_loop", "busy_loop"]
 
@@ -372,7 +372,7 @@ def open_recorder(args, role: str, metadata: dict | None = None):
 
         stamp = time.strftime("%Y%m%d-%H%M%S")
         args.record = str(Path(os.environ.get("TELEOP_RUNS_DIR") or "runs") / f"{role}-{args.robot}-{stamp}")
-    from common.recording import Recorder
+    from common.shell.recording import Recorder
 
     d = Path(args.record)
     try:
@@ -442,7 +442,7 @@ def stop_child(proc, conn, join_s: float = 2.0) -> None:
 def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, who: str):
     """``wire.decode(payload, kind)``, or ``None`` for a malformed message: counted in ``rejects`` (a
     ``wire.RejectCounter``) and logged, at most once per key per second, as one line starting with ``who``."""
-    from . import wire
+    from common import wire
 
     try:
         return wire.decode(payload, kind)

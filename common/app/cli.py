@@ -22,14 +22,14 @@ from pathlib import Path
 
 # subcommand -> module exposing add_arguments(parser) and run(args) -> int
 SUBCOMMANDS = {
-    "sim": ("common.sim_cli", "run the paper's system in lock-step virtual time and write a report"),
-    "diagnose": ("common.diagnose_cli", "compare the model with measurements; rank the missing physical effects"),
+    "sim": ("common.app.sim_cmd", "run the paper's system in lock-step virtual time and write a report"),
+    "diagnose": ("common.app.diagnose_cmd", "compare the model with measurements; rank the missing physical effects"),
     "slave": ("slave.node", "run the slave node (HAL, servo, SALS) over Zenoh"),
     "master": ("master.node", "run the master node (operator, virtual model, corrections) over Zenoh"),
     "netem": ("netem.node", "forward between a master-side and a slave-side Zenoh network with delay shaping"),
-    "demo": ("common.demo", "start slave, netem and master on loopback and write a report"),
-    "export": ("common.export_cli", "export an MCAP recording to CSV"),
-    "certs": ("common.certs_cli", "make a test CA, certificates and mTLS/access-control Zenoh configs"),
+    "demo": ("common.app.demo", "start slave, netem and master on loopback and write a report"),
+    "export": ("common.app.export_cmd", "export an MCAP recording to CSV"),
+    "certs": ("common.app.certs_cmd", "make a test CA, certificates and mTLS/access-control Zenoh configs"),
 }
 
 
