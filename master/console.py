@@ -250,6 +250,12 @@ class Console:
             th.start()
         return self
 
+    def __enter__(self) -> "Console":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         self._closing = True
         with self._out_cond:

@@ -154,6 +154,12 @@ class LiveDiagnosis:
         self._proc = self._conn = None
         rt.stop_child(p, c, join_s=1.0)
 
+    def __enter__(self) -> "LiveDiagnosis":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         self._stop.set()
         self._kick.set()

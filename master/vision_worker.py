@@ -289,6 +289,12 @@ class VisionWorker:
         self._thread.start()
         return self
 
+    def __enter__(self) -> "VisionWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self, timeout_s: float = 3.0) -> None:
         with self._cond:
             self._stop = True

@@ -42,76 +42,32 @@ DIR.CHANNEL.FIELD=VALUE`` for one). ``--tc IFACE`` prints the equivalent Linux
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 import sys
 import threading
 import time
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
+
+import zenoh
 
 from common import wire
 from common.shell import runtime as rt
-from common.shell.zenoh_session import Inbox, LivelinessWatch, add_zenoh_arguments, describe, make_config, publisher
+from common.shell.recording import Recorder
+from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
+from netem.config import tc_command
+from netem.faults import LinkFaults
+from netem.shaper import CHANNELS, ChannelShaper, Link, ShapeConfig
 
-DEFAULT_MASTER_LISTEN = "tcp/127.0.0.1:7448"
-DEFAULT_SLAVE_CONNECT = "tcp/127.0.0.1:7447"
 
 DIRECTION_OF = {"cmd": "m2s", "model": "m2s", "state": "s2m", "params": "s2m", "frame": "s2m"}
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--robot", default="r1", help="robot id whose keys are forwarded (default r1; '*' for every robot)")
-    add_zenoh_arguments(p, prefix="master-", what="master",
-                        defaults=f" (default: listen on {DEFAULT_MASTER_LISTEN})")
-    add_zenoh_arguments(p, prefix="slave-", what="slave", defaults=f" (default: connect to {DEFAULT_SLAVE_CONNECT})")
-    p.add_argument("--mode", choices=["peer", "client"], default=None, help="Zenoh mode of both sessions (default peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 file for both sessions (flags override it)")
-    p.add_argument("--master-zenoh-config", metavar="FILE", help="Zenoh JSON5 file for the master-side session")
-    p.add_argument("--slave-zenoh-config", metavar="FILE", help="Zenoh JSON5 file for the slave-side session")
-    p.add_argument("--scout", action="store_true", help="enable multicast scouting on both sessions (not "
-                   "recommended: the two sides could then find each other directly and bypass netem)")
-    p.add_argument("--config", metavar="FILE", help="link configuration, TOML ([default], [m2s], [s2m.frame], ...)")
-    p.add_argument("--delay", type=float, metavar="S", help="one-way delay of every channel, s (constant; 60 s and more "
-                   "are fine)")
-    p.add_argument("--jitter", choices=["none", "uniform", "normal", "pareto"], help="jitter distribution")
-    p.add_argument("--jitter-s", type=float, metavar="S", help="jitter scale, s (uniform: +-S; normal, pareto: std)")
-    p.add_argument("--loss", type=float, metavar="P", help="loss probability of every channel")
-    p.add_argument("--duplicate", type=float, metavar="P", help="duplication probability")
-    p.add_argument("--reorder", type=float, metavar="P", help="probability a message skips the delay (overtakes)")
-    p.add_argument("--rate-bps", type=float, metavar="BITS", help="rate cap per channel, bit/s (0: none)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any shaper field at any scope, e.g. s2m.frame.rate_bps=8e6, m2s.cmd.loss=0.01 (repeatable)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random effects (default 0)")
-    p.add_argument("--tc", metavar="IFACE", help="print the equivalent Linux tc netem commands for IFACE and exit")
-    p.add_argument("--record", metavar="DIR", help="record every forwarded message to DIR/netem.mcap "
-                   "(delivery time, one channel per key) and write DIR/netem_stats.json at exit")
-    p.add_argument("--duration", type=float, metavar="S", help="run S seconds, then stop cleanly")
-    p.add_argument("--stats", metavar="FILE", help="write a JSON summary (shaper counters, forwarding lateness) at exit")
-    p.add_argument("--status-every", type=float, default=1.0, metavar="S", help="status line every S s (0: none)")
-    p.add_argument("--control", metavar="FILE",
-                   help="read link faults at run time from FILE ('-': stdin; a FIFO is reopened after each writer): "
-                        "lines 'cut', 'hold' or 'pass', optionally followed by m2s or s2m (default both)")
-    p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
-                   help="busy-wait the last US microseconds before a due time (default 200)")
-
-
-def _overrides(args) -> dict:
-    from netem.config import parse_flags
-
-    o: dict = {}
-    for flag, name in (("delay", "delay_s"), ("jitter", "jitter"), ("jitter_s", "jitter_s"), ("loss", "loss"),
-                       ("duplicate", "duplicate"), ("reorder", "reorder"), ("rate_bps", "rate_bps")):
-        v = getattr(args, flag)
-        if v is not None:
-            o[name] = v
-    o.update(parse_flags(args.set))
-    return o
-
-
 def tc_lines(iface: str, cfg) -> list[str]:
     """tc netem commands per direction (tc shapes a whole interface, egress)."""
-    from netem.config import tc_command
-    from netem.shaper import CHANNELS
-
     out = []
     for d, what in (("m2s", "master -> slave: on the master host's (or netem host's) egress toward the slave"),
                     ("s2m", "slave -> master: on the slave host's egress toward the master")):
@@ -125,45 +81,27 @@ def tc_lines(iface: str, cfg) -> list[str]:
     return out
 
 
-def run(args) -> int:
-    import zenoh
+@dataclass
+class NetemOptions:
+    """How ``serve`` runs (built by ``common.app.node_cmds`` from the flags)."""
 
-    from netem.config import ConfigError, load_link_config
-    from netem.shaper import ChannelShaper, Link, ShapeConfig
+    robot: str = "r1"                 # robot id whose keys are forwarded, or "*"
+    seed: int = 0
+    duration_s: float | None = None   # None: until SIGINT/SIGTERM
+    status_every_s: float = 1.0       # 0: no status lines
+    spin_s: float = 0.0002            # busy-wait before a due time
+    control_path: str | None = None   # run-time faults: a file, a FIFO or "-" (stdin)
+    record_dir: Path | None = None    # DIR/netem.mcap and DIR/netem_stats.json
+    stats_path: Path | None = None
 
-    robot = args.robot
-    if robot != "*" and not wire.is_valid_robot_id(robot):
-        print(f"teleop netem: error: robot id {robot!r} must be 1..64 characters of [A-Za-z0-9_-], or '*'",
-              file=sys.stderr)
-        return 2
-    try:
-        cfg = load_link_config(args.config, _overrides(args))
-    except ConfigError as e:
-        print(f"teleop netem: error: {e}", file=sys.stderr)
-        return 2
-    if args.tc:
-        try:
-            print("\n".join(tc_lines(args.tc, cfg)))
-        except ConfigError as e:
-            print(f"teleop netem: error: {e}", file=sys.stderr)
-            return 2
-        return 0
-    link = Link(cfg, seed=args.seed)
+
+def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOptions) -> int:
+    """Forward ``opts.robot``'s keys between the master-side and the slave-side session, shaped by ``link``."""
+    robot = opts.robot
+    cfg = link.config
     shapers = {(d, c): s for d, c, s in link}
     token_delay = {"m2s": cfg.resolve("m2s", "cmd").delay_s, "s2m": cfg.resolve("s2m", "state").delay_s}
     token_lines = {d: ChannelShaper(ShapeConfig(delay_s=token_delay[d]), seed=0) for d in ("m2s", "s2m")}
-
-    def side_conf(prefix, default_connect, default_listen, side_file):
-        d = prefix.replace("-", "_")
-        connect = getattr(args, f"{d}connect") or []
-        listen = getattr(args, f"{d}listen") or []
-        zfile = side_file or args.zenoh_config
-        if not connect and not listen and not zfile:
-            connect, listen = list(default_connect), list(default_listen)
-        return make_config(connect, listen, mode=args.mode, zenoh_config=zfile, scout=args.scout)
-
-    conf_m = side_conf("master-", [], [DEFAULT_MASTER_LISTEN], args.master_zenoh_config)
-    conf_s = side_conf("slave-", [DEFAULT_SLAVE_CONNECT], [], args.slave_zenoh_config)
     stop = rt.StopFlag().install()
     t0 = time.monotonic()
 
@@ -173,148 +111,134 @@ def run(args) -> int:
     wake = threading.Event()
     inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake)
     rec = None
-    if args.record:
-        from common.shell.recording import Recorder
-
-        Path(args.record).mkdir(parents=True, exist_ok=True)
-        rec = Recorder(Path(args.record) / "netem.mcap", node="netem", clock="monotonic",
-                       metadata={"robot": robot, "seed": str(args.seed)})
-    spin = max(0.0, args.spin_us) * 1e-6
+    if opts.record_dir is not None:
+        Path(opts.record_dir).mkdir(parents=True, exist_ok=True)
+        rec = Recorder(Path(opts.record_dir) / "netem.mcap", node="netem", clock="monotonic",
+                       metadata={"robot": robot, "seed": str(opts.seed)})
+    spin = opts.spin_s
     late = rt.LatenessStats()  # publish time minus due time, per forwarded message
     counts = {"received": 0, "forwarded": 0, "unknown_key": 0, "tokens_mirrored": 0}
-    mode = {"m2s": "pass", "s2m": "pass"}  # run-time faults (--control)
-    control = {"cut_dropped": {"m2s": 0, "s2m": 0}, "events": []}
-    ctl_q = _start_control(args.control, wake) if args.control else None
-    released_at = {"m2s": -math.inf, "s2m": -math.inf}
-    with zenoh.open(conf_m) as sm, zenoh.open(conf_s) as ss:
+    faults = LinkFaults()  # run-time faults (--control)
+    ctl_q = _start_control(opts.control_path, wake) if opts.control_path else None
+    with contextlib.ExitStack() as stack:
+        sm = stack.enter_context(zenoh.open(conf_m))
+        ss = stack.enter_context(zenoh.open(conf_s))
         other = {"m2s": ss, "s2m": sm}
         pubs: dict[str, object] = {}
         subs = [sm.declare_subscriber(f"teleop/{robot}/{c}", inbox.callback) for c in ("cmd", "model")]
         subs += [ss.declare_subscriber(f"teleop/{robot}/{c}", inbox.callback) for c in ("state", "params", "frame")]
-        watches = {"m2s": LivelinessWatch(sm, f"teleop/{robot}/alive/master", clock=clock),
-                   "s2m": LivelinessWatch(ss, f"teleop/{robot}/alive/slave", clock=clock)}
-        mirrored: dict[tuple[str, str], object] = {}
+        for sub in subs:
+            stack.callback(sub.undeclare)
+        watches = {"m2s": stack.enter_context(LivelinessWatch(sm, f"teleop/{robot}/alive/master", clock=clock)),
+                   "s2m": stack.enter_context(LivelinessWatch(ss, f"teleop/{robot}/alive/slave", clock=clock))}
+        mirrored: dict[tuple[str, str], object] = {}  # robot may be "*": keys by pattern, not wire.key
+        stack.callback(lambda: [tok.undeclare() for tok in mirrored.values()])
         rt.log(f"netem {robot}: running; master side {describe(conf_m)}; slave side {describe(conf_s)}")
         for d in ("m2s", "s2m"):
             for c in (("cmd", "model") if d == "m2s" else ("state", "params", "frame")):
                 rt.log(f"netem {robot}: {d}.{c}: {_describe_shape(cfg.resolve(d, c))}")
         rt.prepare_process()
-        next_status = args.status_every if args.status_every > 0 else math.inf
+        next_status = opts.status_every_s if opts.status_every_s > 0 else math.inf
         last_counts = {k: 0 for k in shapers}
         last_status_t = 0.0
         now = 0.0
-        try:
-            while not stop:
-                wake.clear()
-                now = clock()
-                # ---- run-time faults (--control) ----
-                while ctl_q:
-                    line = ctl_q.popleft()
-                    change = _parse_control(line)
-                    if change is None:
-                        rt.log(f"netem {robot}: control: cannot read {line!r} (expected cut|hold|pass [m2s|s2m])")
-                        continue
-                    what, dirs = change
-                    for d in dirs:
-                        if mode[d] == "hold" and what != "hold":
-                            released_at[d] = now  # the backlog goes out now: its lateness is the fault's, not ours
-                        mode[d] = what
-                    control["events"].append({"t_s": round(now, 6), "mode": what, "directions": list(dirs)})
-                    if len(control["events"]) > 1000:
-                        del control["events"][:500]
-                    rt.log(f"netem {robot}: control: {'+'.join(dirs)} {what} at t={now:.3f} s")
-                # ---- arrivals: offer to the shaper of their direction and channel ----
-                for t_rx, key, payload in inbox.drain():
-                    counts["received"] += 1
-                    chan = key.rsplit("/", 1)[-1]
-                    d = DIRECTION_OF.get(chan)
-                    if d is None:
-                        counts["unknown_key"] += 1
-                        continue
-                    shapers[(d, chan)].offer(t_rx, (key, payload), len(payload))
-                for d, w in watches.items():
-                    for t_ev, key, up in w.drain():
-                        token_lines[d].offer(t_ev, (key, up))
-                # ---- deliveries due ----
-                now = clock()
-                for (d, chan), sh in shapers.items():
-                    nd = sh.next_due_time()
-                    if nd is not None and nd <= now + 1e-6:
-                        if mode[d] == "hold":
-                            continue  # store and forward: the backlog waits for 'pass'
-                        if mode[d] == "cut":
-                            control["cut_dropped"][d] += len(sh.pop_due(now))
-                            continue
-                        for due, (key, payload) in sh.pop_due_timed(now):
-                            pub = pubs.get(key)
-                            if pub is None:
-                                pub = pubs[key] = publisher(other[d], key, channel=chan)
-                            pub.put(payload)
-                            if due >= released_at[d]:
-                                late.add(max(0.0, clock() - due))
-                            counts["forwarded"] += 1
-                            if rec is not None:
-                                _record(rec, key, chan, now, payload)
-                for d, line in token_lines.items():
-                    for key, up in line.pop_due(now):
-                        sess = other[d]
-                        if up and (d, key) not in mirrored:
-                            mirrored[(d, key)] = sess.liveliness().declare_token(key)
-                            counts["tokens_mirrored"] += 1
-                        elif not up and (d, key) in mirrored:
-                            mirrored.pop((d, key)).undeclare()
-                if now >= next_status:
-                    next_status += args.status_every
-                    span = now - last_status_t
-                    last_status_t = now
-                    rt.log(_status(robot, now, shapers, last_counts, span, mirrored, mode))
-                    if rec is not None:
-                        rec.write("netem/stats", now, {f"{d}.{c}": s.stats.as_dict() for (d, c), s in shapers.items()})
-                if args.duration is not None and now >= args.duration:
-                    break
-                # ---- wait for the next due time or the next arrival ----
-                due = None
-                for (d, _c), sh in shapers.items():
-                    td = sh.next_due_time() if mode[d] != "hold" else None  # a held line has nothing due
-                    if td is not None and (due is None or td < due):
-                        due = td
-                for line in token_lines.values():
-                    td = line.next_due_time()
-                    if td is not None and (due is None or td < due):
-                        due = td
-                horizon = min(next_status, args.duration if args.duration is not None else math.inf)
-                target = horizon if due is None else min(due, horizon)
-                if inbox.q:
+        while not stop:
+            wake.clear()
+            now = clock()
+            # ---- run-time faults (--control) ----
+            while ctl_q:
+                line = ctl_q.popleft()
+                change = faults.apply(now, line)
+                if change is None:
+                    rt.log(f"netem {robot}: control: cannot read {line!r} (expected cut|hold|pass [m2s|s2m])")
                     continue
-                wait_s = target - clock() - spin
-                if wait_s > 0:
-                    if wake.wait(min(wait_s, 0.5)):
-                        continue  # something arrived: offer it first
-                    if target - clock() > spin:
-                        continue  # the capped wait ended before the target: go round
-                if due is not None and due <= target:
-                    while clock() < due and not inbox.q:
-                        pass
-        finally:
-            for w in watches.values():
-                w.undeclare()
-            for s in subs:
-                s.undeclare()
-            for tok in mirrored.values():
-                tok.undeclare()
+                what, dirs = change
+                rt.log(f"netem {robot}: control: {'+'.join(dirs)} {what} at t={now:.3f} s")
+            # ---- arrivals: offer to the shaper of their direction and channel ----
+            for t_rx, key, payload in inbox.drain():
+                counts["received"] += 1
+                chan = key.rsplit("/", 1)[-1]
+                d = DIRECTION_OF.get(chan)
+                if d is None:
+                    counts["unknown_key"] += 1
+                    continue
+                shapers[(d, chan)].offer(t_rx, (key, payload), len(payload))
+            for d, w in watches.items():
+                for t_ev, key, up in w.drain():
+                    token_lines[d].offer(t_ev, (key, up))
+            # ---- deliveries due ----
+            now = clock()
+            for (d, chan), sh in shapers.items():
+                nd = sh.next_due_time()
+                if nd is not None and nd <= now + 1e-6:
+                    if faults.held(d):
+                        continue  # store and forward: the backlog waits for 'pass'
+                    if faults.cut(d):
+                        faults.dropped(d, len(sh.pop_due(now)))
+                        continue
+                    for due, (key, payload) in sh.pop_due_timed(now):
+                        pub = pubs.get(key)
+                        if pub is None:
+                            pub = pubs[key] = publisher(other[d], key, channel=chan)
+                        pub.put(payload)
+                        if faults.counts_lateness(d, due):
+                            late.add(max(0.0, clock() - due))
+                        counts["forwarded"] += 1
+                        if rec is not None:
+                            _record(rec, key, chan, now, payload)
+            for d, line in token_lines.items():
+                for key, up in line.pop_due(now):
+                    sess = other[d]
+                    if up and (d, key) not in mirrored:
+                        mirrored[(d, key)] = sess.liveliness().declare_token(key)
+                        counts["tokens_mirrored"] += 1
+                    elif not up and (d, key) in mirrored:
+                        mirrored.pop((d, key)).undeclare()
+            if now >= next_status:
+                next_status += opts.status_every_s
+                span = now - last_status_t
+                last_status_t = now
+                rt.log(_status(robot, now, shapers, last_counts, span, mirrored, faults.mode))
+                if rec is not None:
+                    rec.write("netem/stats", now, {f"{d}.{c}": s.stats.as_dict() for (d, c), s in shapers.items()})
+            if opts.duration_s is not None and now >= opts.duration_s:
+                break
+            # ---- wait for the next due time or the next arrival ----
+            due = None
+            for (d, _c), sh in shapers.items():
+                td = sh.next_due_time() if not faults.held(d) else None  # a held line has nothing due
+                if td is not None and (due is None or td < due):
+                    due = td
+            for line in token_lines.values():
+                td = line.next_due_time()
+                if td is not None and (due is None or td < due):
+                    due = td
+            horizon = min(next_status, opts.duration_s if opts.duration_s is not None else math.inf)
+            target = horizon if due is None else min(due, horizon)
+            if inbox.q:
+                continue
+            wait_s = target - clock() - spin
+            if wait_s > 0:
+                if wake.wait(min(wait_s, 0.5)):
+                    continue  # something arrived: offer it first
+                if target - clock() > spin:
+                    continue  # the capped wait ended before the target: go round
+            if due is not None and due <= target:
+                while clock() < due and not inbox.q:
+                    pass
     stats = {f"{d}.{c}": s.stats.as_dict() for (d, c), s in shapers.items()}
     summary = {"node": "netem", "robot": robot, "t_end_s": now, "stopped_by": "signal %s" % stop.signal if stop.signal
                else "duration", "config": {f"{d}.{c}": _shape_dict(cfg.resolve(d, c)) for d, c in shapers},
                "shapers": stats, "counts": counts, "inbox_dropped": inbox.dropped,
                "forward_lateness": late.summary(0.0), "cpu_s": rt.cpu_seconds(),
-               "control": {"mode": dict(mode), **control},
+               "control": faults.summary(),
                "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
                                                       "messages": rec.message_count}}
     if rec is not None:
         rec.close()
-        rt.save_or_log("netem", Path(args.record) / "netem_stats.json", lambda path: rt.write_json(path, summary))
-    if args.stats:
-        rt.write_json(Path(args.stats), summary)
+        rt.save_or_log("netem", Path(opts.record_dir) / "netem_stats.json", lambda path: rt.write_json(path, summary))
+    if opts.stats_path is not None:
+        rt.write_json(Path(opts.stats_path), summary)
     fl = summary["forward_lateness"]
     rt.log(f"netem {robot}: stopped at t={now:.1f} s ({summary['stopped_by']}); forwarded {counts['forwarded']}, "
            f"held at exit {sum(s['held'] for s in stats.values())}; forwarding lateness p50 {fl['p50_ms']} ms "
@@ -336,8 +260,6 @@ def _record(rec, key: str, chan: str, t: float, payload: bytes) -> None:
 
 
 def _shape_dict(c) -> dict:
-    import dataclasses
-
     return dataclasses.asdict(c)
 
 
@@ -359,8 +281,6 @@ def _describe_shape(c) -> str:
 
 def _start_control(path: str, wake: threading.Event):
     """A thread reading control lines from ``path`` ('-': stdin) into a deque; wakes the loop per line."""
-    from collections import deque
-
     q: deque = deque()
 
     def read_lines(f) -> None:
@@ -385,22 +305,6 @@ def _start_control(path: str, wake: threading.Event):
 
     threading.Thread(target=reader, daemon=True, name="netem-control").start()
     return q
-
-
-def _parse_control(line: str):
-    """'cut', 'hold m2s', 'pass s2m' ... -> (mode, directions) or None."""
-    parts = line.lower().split()
-    aliases = {"restore": "pass", "up": "pass", "down": "cut", "drop": "cut"}
-    if not parts or len(parts) > 2:
-        return None
-    what = aliases.get(parts[0], parts[0])
-    if what not in ("cut", "hold", "pass"):
-        return None
-    if len(parts) == 1 or parts[1] == "both":
-        return what, ("m2s", "s2m")
-    if parts[1] in ("m2s", "s2m"):
-        return what, (parts[1],)
-    return None
 
 
 def _status(robot, now, shapers, last, span, mirrored, mode=None) -> str:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Callable, Protocol, runtime_checkable
 
 
 class Lifecycle(enum.Enum):
@@ -56,6 +56,20 @@ class Hardware(Protocol):
     def write(self, t_s: float, motor_N: float) -> None: ...
     def capture(self, t_s: float) -> CameraFrame | None: ...
     def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class SimulatorView:
+    """What a *simulated* back-end can show beyond its sensors, for recordings and the camera.
+
+    Built by the composition root (``common.app.build.hardware_from``) for a back-end that has a world to look
+    at; ``None`` for a real driver. The node never asks which back-end it runs: it records the truth when a
+    view is given and renders camera frames from it.
+    """
+
+    truth_sample: Callable[[], tuple[float, float]]          # () -> (true arm position m, true contact force N)
+    scene_sample: Callable[[], tuple[float, float, float]]   # () -> (arm m, block m, block rest position m)
+    nominal: Callable[[], dict[str, float]]                  # () -> the environment's true parameters by name
 
 
 class HardwareStateError(RuntimeError):

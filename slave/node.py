@@ -23,59 +23,27 @@ The node clock is monotonic seconds since the node started; every message's
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import sys
+import multiprocessing as mp
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+import zenoh
 
 from common import wire
 from common.shell import runtime as rt
-from common.app import scenario as scenario_mod
-from common.shell.zenoh_session import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe
-from common.shell.zenoh_session import publisher
+from common.shell.recording import Recorder
+from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
+from slave.camera import SimCamera, encode_jpeg
+from slave.hal import Hardware, Lifecycle, SimulatorView
+from slave import series as slave_series
+from slave.series import SLAVE_LOG_COLUMNS, WATCHDOG_CODE
+from slave.servo import SlaveController
 
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-
-SLAVE_LOG_COLUMNS = ("t", "x", "f", "motor_N", "x_ref", "in_contact", "contact_position_m", "cmd_seq", "cmd_age_s",
-                     "x_true", "f_true", "watchdog")
-WATCHDOG_CODE = {"idle": 0.0, "ok": 1.0, "hold": 2.0}
-
-
-def add_arguments(p) -> None:
-    rt.add_common_node_arguments(p, role="slave")
-    add_zenoh_arguments(p, defaults=f" (default: listen on {DEFAULT_LISTEN})")
-    p.add_argument("--scenario", default="paper",
-                   help="scenario for the simulated hardware and environment (%s, or a TOML file)"
-                        % ", ".join(scenario_mod.available()))
-    p.add_argument("--hidden", action="append", metavar="EFFECT",
-                   help="hide an effect in the simulated environment (repeatable)")
-    p.add_argument("--seed", type=int, help="seed of the simulated sensors (default: the scenario's)")
-    p.add_argument("--state-rate", type=float, metavar="HZ",
-                   help="state messages per second (default: the scenario's link.state_rate_hz, 100; at most 1000)")
-    p.add_argument("--watchdog", type=float, metavar="S",
-                   help="hold when no command arrived for S seconds (default: the scenario's slave.watchdog_s, 0.1)")
-    p.add_argument("--stale-after", type=float, metavar="S",
-                   help="refuse a command that arrives more than S later than the best transit seen from its master "
-                        "(a backlog released after a link cut; default: the watchdog gap)")
-    p.add_argument("--frames", type=float, default=0.0, metavar="HZ",
-                   help="publish camera frames of the simulated side-view camera at HZ on teleop/<robot>/frame "
-                        "(0: off, the default); rendered and encoded in a child process, recorded (with --record) "
-                        "to DIR/slave_camera.mcap")
-
-
-def _overrides(args) -> dict:
-    o: dict = {}
-    if args.hidden:
-        o["environment.hidden"] = list(args.hidden)
-    if args.seed is not None:
-        o["seed"] = args.seed
-    if args.state_rate is not None:
-        o["link.state_rate_hz"] = float(args.state_rate)
-    if args.watchdog is not None:
-        o["slave.watchdog_s"] = float(args.watchdog)
-    return o
 
 
 def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
@@ -92,12 +60,8 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
     import signal as _signal
 
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # the slave stops us through ``stop``
-    from slave.camera import SimCamera, encode_jpeg
-
     rec = None
     if record_path:
-        from common.shell.recording import Recorder
-
         rec = Recorder(record_path, node="slave-camera", clock="monotonic")
     cam = SimCamera(fps=rate_hz, seed=seed)
     period = 1.0 / rate_hz
@@ -128,8 +92,6 @@ class _Camera:
     """The simulated camera in a child process, and the thread that publishes its frames."""
 
     def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80):
-        import multiprocessing as mp
-
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         self.shared = ctx.Array("d", 5, lock=False)
         self._stop = ctx.Event()
@@ -158,6 +120,12 @@ class _Camera:
         self._thread = threading.Thread(target=pump, daemon=True, name="frames")
         self._thread.start()
 
+    def __enter__(self) -> "_Camera":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         self._stop.set()
         self.proc.join(timeout=3.0)
@@ -169,158 +137,161 @@ class _Camera:
         self._rx.close()
 
 
-def run(args) -> int:
-    import zenoh
+@dataclass
+class SlaveOptions:
+    """How ``serve`` runs (built by ``common.app.node_cmds`` from the flags and the scenario)."""
 
-    from common.app.lockstep import build
-    from slave.hal import Lifecycle
-    from slave.simulated import SimulatedHardware  # the default back-end
+    robot: str = "r1"
+    scenario: str = ""               # the scenario's name, for logs and the recording
+    seed: int = 0                    # seed of the simulated camera
+    dt_s: float = 0.001              # servo period
+    state_rate_hz: float = 100.0
+    watchdog_s: float = 0.1          # for the start-up line (the controller holds the value it uses)
+    sals_window: int = 0             # written into the recording's npz
+    duration_s: float | None = None  # None: until SIGINT/SIGTERM
+    status_every_s: float = 1.0      # 0: no status lines
+    spin_s: float = 0.00025
+    catch_up: bool = False           # a back-end in tick time (simulated) has late periods caught up, not skipped
+    frames_hz: float = 0.0           # camera frames from the simulator view (0: off)
+    record_dir: Path | None = None   # with ``rec``: the npz and stats go here at exit
+    record_chunk_s: float = 60.0
+    stats_path: Path | None = None
 
-    loaded = scenario_mod.load_for_node("slave", args.robot, args.scenario, _overrides(args))
-    if loaded is None:
-        return 2
-    robot, sc = loaded
-    if sc.link.state_rate_hz > 1000.0:
-        print("teleop slave: error: --state-rate must be at most 1000 Hz", file=sys.stderr)
-        return 2
-    dt = sc.dt_s
-    hw, slave, _master, _op = build(sc)
-    if args.stale_after is not None:
-        if not args.stale_after > 0:
-            print("teleop slave: error: --stale-after must be > 0", file=sys.stderr)
-            return 2
-        slave.p.stale_after_s = float(args.stale_after)
+
+def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveOptions, *, rec=None,
+          view: SimulatorView | None = None) -> int:
+    """The 1 kHz servo loop over Zenoh: ``hw`` driven by ``slave``, until a signal or ``opts.duration_s``.
+
+    ``rec`` (an open ``Recorder``, or None) takes every message; ``view`` (a simulated back-end's world, or
+    None for a real driver) adds the truth to the 1 kHz series and feeds the camera (``opts.frames_hz``).
+    """
+    robot = opts.robot
+    dt = opts.dt_s
+    if opts.frames_hz > 0 and view is None:
+        raise ValueError("camera frames need a simulated back-end's view of its world")
     stop = rt.StopFlag().install()
-    # simulated hardware lives in tick time: late periods are caught up, not skipped (see common.shell.runtime)
-    loop = rt.PeriodicLoop(dt, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=isinstance(hw, SimulatedHardware))
+    loop = rt.PeriodicLoop(dt, spin_s=opts.spin_s, catch_up=opts.catch_up)
     clock = loop.now
-    conf = config_from_args(args, default_listen=[DEFAULT_LISTEN])
-    rec = rt.open_recorder(args, "slave", metadata={"robot": robot, "scenario": sc.name, "seed": str(sc.seed)})
-    series = rt.series_log(args, "slave", SLAVE_LOG_COLUMNS, 1.0 / dt)
+    series = rt.series_log(opts.record_dir if rec is not None else None, "slave", SLAVE_LOG_COLUMNS, 1.0 / dt,
+                           chunk_s=opts.record_chunk_s)
     rejects = wire.RejectCounter()
     counts = {"cmd_rx": 0, "model_rx": 0, "model_refused": 0, "states_sent": 0, "params_sent": 0, "master_restarts": 0,
               "frames_sent": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
     inbox = Inbox(clock=clock)
-    state_period = 1.0 / sc.link.state_rate_hz
-    phys = getattr(hw, "physics", None)
-    frames = None
-    if args.frames > 0:
-        if phys is None:
-            print("teleop slave: error: --frames needs the simulated hardware's camera", file=sys.stderr)
-            return 2
-        frames = _Camera(args.frames, sc.seed, str(Path(args.record) / "slave_camera.mcap") if args.record else None,
-                         wire.key(robot, "frame"))
+    state_period = 1.0 / opts.state_rate_hz
+    truth_sample = view.truth_sample if view is not None else None
+    scene_sample = view.scene_sample if view is not None else None
     rc = 0
-    with zenoh.open(conf) as session:
+    with contextlib.ExitStack() as stack:
+        # closed in reverse: the hardware first (motor off, whatever happened), then the camera, the
+        # subscriptions and the token, and the session last
+        session = stack.enter_context(zenoh.open(conf))
         token = session.liveliness().declare_token(wire.alive_key(robot, "slave"))
-        subs = [session.declare_subscriber(k_cmd, inbox.callback), session.declare_subscriber(k_model, inbox.callback)]
-        masters = LivelinessWatch(session, wire.alive_key(robot, "master"), clock=clock)
+        stack.callback(token.undeclare)
+        for k in (k_cmd, k_model):
+            stack.callback(session.declare_subscriber(k, inbox.callback).undeclare)
+        masters = stack.enter_context(LivelinessWatch(session, wire.alive_key(robot, "master"), clock=clock))
+        stack.callback(lambda: [rt.log(f"slave {robot}: {line}") for line in rejects.flush()])
         pub_state = publisher(session, k_state, channel="state")
         pub_params = publisher(session, k_params, channel="params")
-        if frames is not None:
+        frames = None
+        if opts.frames_hz > 0:
+            frames = stack.enter_context(_Camera(opts.frames_hz, opts.seed, str(Path(opts.record_dir) /
+                                                                              "slave_camera.mcap")
+                                                 if rec is not None else None, wire.key(robot, "frame")))
             frames.publish_with(publisher(session, wire.key(robot, "frame"), channel="frame"))
         hw.configure()
+        stack.callback(hw.close)
+        stack.callback(hw.deactivate)  # motor off first, whatever happened
         hw.activate()
-        rt.log(f"slave {robot}: running, scenario {sc.name}, state {sc.link.state_rate_hz:g} Hz, watchdog "
-               f"{sc.slave.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
+        rt.log(f"slave {robot}: running, scenario {opts.scenario}, state {opts.state_rate_hz:g} Hz, watchdog "
+               f"{opts.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
         rt.prepare_process()
         state_seq = params_seq = 0
         next_state_t = 0.0
-        next_status_t = args.status_every if args.status_every > 0 else math.inf
+        next_status_t = opts.status_every_s if opts.status_every_s > 0 else math.inf
         master_seen_gone = False
         who = f"slave {robot}"
         encode = wire.encode
         t = 0.0
-        try:
-            for t in rt.ticks(loop, stop):
-                # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
-                for _t, _k, up in masters.drain():
-                    if up and master_seen_gone:
-                        # a restarted master numbers its commands from 0 again (protocol §3)
-                        slave.reset_commands()
-                        counts["master_restarts"] += 1
-                        rt.log(f"slave {robot}: master is back; accepting its command sequence from 0")
-                    if not up:
-                        master_seen_gone = True
-                # ---- messages in (arrival time t_rx on the node clock) ----
-                for t_rx, key, payload in inbox.drain():
-                    if key == k_cmd:
-                        msg = rt.decode_or_count(payload, "cmd", key, rejects, t, who)
-                        if msg is None:
-                            continue
-                        counts["cmd_rx"] += 1
-                        slave.on_command(t_rx, msg)
-                    else:
-                        msg = rt.decode_or_count(payload, "model", key, rejects, t, who)
-                        if msg is None:
-                            continue
-                        counts["model_rx"] += 1
-                        before = slave.model_id
-                        if slave.on_model(t_rx, msg):
-                            rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
-                        elif int(msg["model_id"]) > before and getattr(slave, "model_error", ""):
-                            counts["model_refused"] += 1  # a term this slave does not know: current model kept
-                            rt.log(f"slave {robot}: {slave.model_error}")
-                    if rec is not None:
-                        rec.write(key, t_rx, msg)
-                # ---- one servo period ----
-                reading = hw.read(t)
-                motor = slave.step(t, reading)
-                hw.write(t, motor)
-                # ---- messages out ----
-                if t + 1e-9 >= next_state_t:
-                    st = slave.state_fields(t)
-                    payload = encode("state", seq=state_seq, t=t, **st)
-                    pub_state.put(payload)
-                    state_seq += 1
-                    next_state_t += state_period
-                    if next_state_t <= t:
-                        next_state_t = t + state_period
-                    if rec is not None:
-                        st["seq"], st["t"] = state_seq - 1, t
-                        rec.write(k_state, t, st)
-                pf = slave.params_fields(t)
-                if pf is not None:
-                    pub_params.put(encode("params", seq=params_seq, t=t, **pf))
-                    params_seq += 1
-                    if rec is not None:
-                        pf["seq"], pf["t"] = params_seq - 1, t
-                        rec.write(k_params, t, pf)
-                if series is not None:
-                    c = slave.contact
-                    cp = c.contact_position_m
-                    series.add(t, reading.position_m, slave.f, motor, slave.servo.x_ref, 1.0 if c.in_contact else 0.0,
-                               math.nan if cp is None else cp, float(slave.applied_seq),
-                               0.0 if slave.applied_t is None else t - slave.applied_t,
-                               phys.x_a if phys is not None else math.nan,
-                               phys.contact_force_N if phys is not None else math.nan,
-                               WATCHDOG_CODE[slave.watchdog])
-                if frames is not None:
-                    sh = frames.shared
-                    sh[0], sh[1], sh[2], sh[3], sh[4] = t, phys.x_a, phys.x_b, phys.rest_position_m, slave.f
-                if t >= next_status_t:
-                    next_status_t += args.status_every
-                    rt.log(_status(robot, t, slave, counts, state_seq, rejects, loop.window_summary()))
-                if args.duration is not None and t >= args.duration:
-                    break
-        finally:
-            hw.deactivate()  # motor off first, whatever happened
+        for t in rt.ticks(loop, stop):
+            # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
+            for _t, _k, up in masters.drain():
+                if up and master_seen_gone:
+                    # a restarted master numbers its commands from 0 again (protocol §3)
+                    slave.reset_commands()
+                    counts["master_restarts"] += 1
+                    rt.log(f"slave {robot}: master is back; accepting its command sequence from 0")
+                if not up:
+                    master_seen_gone = True
+            # ---- messages in (arrival time t_rx on the node clock) ----
+            for t_rx, key, payload in inbox.drain():
+                if key == k_cmd:
+                    msg = rt.decode_or_count(payload, "cmd", key, rejects, t, who)
+                    if msg is None:
+                        continue
+                    counts["cmd_rx"] += 1
+                    slave.on_command(t_rx, msg)
+                else:
+                    msg = rt.decode_or_count(payload, "model", key, rejects, t, who)
+                    if msg is None:
+                        continue
+                    counts["model_rx"] += 1
+                    before = slave.model_id
+                    if slave.on_model(t_rx, msg):
+                        rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
+                    elif int(msg["model_id"]) > before and getattr(slave, "model_error", ""):
+                        counts["model_refused"] += 1  # a term this slave does not know: current model kept
+                        rt.log(f"slave {robot}: {slave.model_error}")
+                if rec is not None:
+                    rec.write(key, t_rx, msg)
+            # ---- one servo period ----
+            reading = hw.read(t)
+            motor = slave.step(t, reading)
+            hw.write(t, motor)
+            # ---- messages out ----
+            if t + 1e-9 >= next_state_t:
+                st = slave.state_fields(t)
+                payload = encode("state", seq=state_seq, t=t, **st)
+                pub_state.put(payload)
+                state_seq += 1
+                next_state_t += state_period
+                if next_state_t <= t:
+                    next_state_t = t + state_period
+                if rec is not None:
+                    st["seq"], st["t"] = state_seq - 1, t
+                    rec.write(k_state, t, st)
+            pf = slave.params_fields(t)
+            if pf is not None:
+                pub_params.put(encode("params", seq=params_seq, t=t, **pf))
+                params_seq += 1
+                if rec is not None:
+                    pf["seq"], pf["t"] = params_seq - 1, t
+                    rec.write(k_params, t, pf)
+            if series is not None:
+                c = slave.contact
+                cp = c.contact_position_m
+                x_true, f_true = truth_sample() if truth_sample is not None else (math.nan, math.nan)
+                series.add(t, reading.position_m, slave.f, motor, slave.servo.x_ref, 1.0 if c.in_contact else 0.0,
+                           math.nan if cp is None else cp, float(slave.applied_seq),
+                           0.0 if slave.applied_t is None else t - slave.applied_t, x_true, f_true,
+                           WATCHDOG_CODE[slave.watchdog])
             if frames is not None:
-                frames.close()
-                counts["frames_sent"] = frames.sent
-            for line in rejects.flush():
-                rt.log(f"slave {robot}: {line}")
-            masters.undeclare()
-            for s in subs:
-                s.undeclare()
-            token.undeclare()
+                sh = frames.shared
+                sh[0], (sh[1], sh[2], sh[3]), sh[4] = t, scene_sample(), slave.f
+            if t >= next_status_t:
+                next_status_t += opts.status_every_s
+                rt.log(_status(robot, t, slave, counts, state_seq, rejects, loop.window_summary()))
+            if opts.duration_s is not None and t >= opts.duration_s:
+                break
+    if frames is not None:
+        counts["frames_sent"] = frames.sent
     counts["states_sent"], counts["params_sent"] = state_seq, params_seq
-    hw.close()
     final = slave.final_params()
     final_by_name = {n: v for n, v in zip(slave.model.param_names, final["theta"])}
     summary = {
-        "node": "slave", "robot": robot, "scenario": sc.name, "seed": sc.seed, "t_end_s": t,
+        "node": "slave", "robot": robot, "scenario": opts.scenario, "seed": opts.seed, "t_end_s": t,
         "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
         "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
@@ -330,21 +301,21 @@ def run(args) -> int:
         "sensor_faults": slave.sensor_faults, "force_saturated": slave.saturated, "force_outliers": slave.outliers,
         "servo_gaps": slave.gaps, "drive_trips": getattr(hw, "drive_trips", None),
         "final_params": final_by_name, "final_params_valid": bool(final["valid"]), "sals_reason": slave.sals.reason or "",
-        "truth": hw.truth() if hasattr(hw, "truth") else {}, "hardware_state": hw.state.value,
+        "truth": view.nominal() if view is not None else {}, "hardware_state": hw.state.value,
         "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
                                                "messages": rec.message_count, "series_failed": series.failed,
                                                "series_dropped_rows": series.dropped},
     }
     if rec is not None:
         rec.close()
-        d = Path(args.record)
+        d = Path(opts.record_dir)
         # a full disk (or a vanished directory) costs the recording, never the exit status or the --stats file
         rt.save_or_log("slave", d / "slave_log.npz", lambda path: series.save_npz(
             path, final_params=json.dumps(final_by_name), final_params_valid=bool(final["valid"]),
-            truth=json.dumps(summary["truth"]), dt_s=dt, window=sc.sals.window))
+            truth=json.dumps(summary["truth"]), dt_s=dt, window=opts.sals_window))
         rt.save_or_log("slave", d / "slave_stats.json", lambda path: rt.write_json(path, summary))
-    if args.stats:
-        rt.save_or_log("slave", Path(args.stats), lambda path: rt.write_json(path, summary))
+    if opts.stats_path is not None:
+        rt.save_or_log("slave", Path(opts.stats_path), lambda path: rt.write_json(path, summary))
     ls = summary["loop"]
     rt.log(f"slave {robot}: stopped at t={t:.1f} s ({summary['stopped_by']}), motor off (hardware "
            f"{summary['hardware_state']}); loop p50 {ls['p50_ms']} ms p99 {ls['p99_ms']} ms max {ls['max_ms']} ms, "

@@ -20,13 +20,15 @@ import importlib
 import sys
 from pathlib import Path
 
-# subcommand -> module exposing add_arguments(parser) and run(args) -> int
+# subcommand -> "module" exposing add_arguments(parser) and run(args) -> int, or "module:NAME" exposing
+# NAME_arguments(parser) and NAME_run(args) -> int
 SUBCOMMANDS = {
     "sim": ("common.app.sim_cmd", "run the paper's system in lock-step virtual time and write a report"),
     "diagnose": ("common.app.diagnose_cmd", "compare the model with measurements; rank the missing physical effects"),
-    "slave": ("slave.node", "run the slave node (HAL, servo, SALS) over Zenoh"),
-    "master": ("master.node", "run the master node (operator, virtual model, corrections) over Zenoh"),
-    "netem": ("netem.node", "forward between a master-side and a slave-side Zenoh network with delay shaping"),
+    "slave": ("common.app.node_cmds:slave", "run the slave node (HAL, servo, SALS) over Zenoh"),
+    "master": ("common.app.node_cmds:master", "run the master node (operator, virtual model, corrections) over Zenoh"),
+    "netem": ("common.app.node_cmds:netem",
+              "forward between a master-side and a slave-side Zenoh network with delay shaping"),
     "demo": ("common.app.demo", "start slave, netem and master on loopback and write a report"),
     "export": ("common.app.export_cmd", "export an MCAP recording to CSV"),
     "certs": ("common.app.certs_cmd", "make a test CA, certificates and mTLS/access-control Zenoh configs"),
@@ -37,16 +39,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teleop", description="Force-reflecting teleoperation over long time delays "
                                 "with an on-line corrected virtual predictive model.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (mod, help_) in SUBCOMMANDS.items():
+    for name, (target, help_) in SUBCOMMANDS.items():
+        mod, _, fn = target.partition(":")
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as e:
             if e.name and e.name.startswith(mod.split(".")[0]) and e.name == mod:
                 continue  # subcommand not shipped in this build
             raise
-        sp = sub.add_parser(name, help=help_, description=(m.__doc__ or help_).strip().splitlines()[0])
-        m.add_arguments(sp)
-        sp.set_defaults(_run=m.run)
+        add, run = ((getattr(m, f"{fn}_arguments"), getattr(m, f"{fn}_run")) if fn else (m.add_arguments, m.run))
+        doc = help_ if fn else (m.__doc__ or help_).strip().splitlines()[0]
+        sp = sub.add_parser(name, help=help_, description=doc)
+        add(sp)
+        sp.set_defaults(_run=run)
     return p
 
 

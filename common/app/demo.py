@@ -46,6 +46,7 @@ import time
 from pathlib import Path
 
 from common.app import scenario as scenario_mod
+from master.virtual_model import CORRECTIONS
 
 
 def add_arguments(p) -> None:
@@ -53,7 +54,7 @@ def add_arguments(p) -> None:
     p.add_argument("--delay", type=float, default=3.0, help="one-way delay through netem, s (default 3; the paper: 15)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds the master runs (default 60)")
     p.add_argument("--scenario", default="paper", help="scenario (%s, or a TOML file)" % ", ".join(scenario_mod.available()))
-    p.add_argument("--correction", choices=["none", "geometric", "full", "direct"], help="what the master corrects")
+    p.add_argument("--correction", choices=CORRECTIONS, help="what the master corrects")
     p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     p.add_argument("--robot", default="r1", help="robot id (default r1)")
     p.add_argument("--ports", metavar="A,B", help="loopback ports for the slave side and the master side "
@@ -264,7 +265,8 @@ def report(out: Path, *, delay_s: float, scenario: str, plots: bool = True, wall
 
     from common import metrics as metrics_mod
     from common.app import run_report as report_mod
-    from common.app.lockstep import MASTER_COLUMNS, SLAVE_COLUMNS
+    from master.series import MASTER_COLUMNS
+    from slave.series import SLAVE_COLUMNS
 
     rec = out / "recording"
     ml = np.load(rec / "master_log.npz")

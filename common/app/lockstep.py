@@ -15,22 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from master.core import MasterController
-from master.operator import SimulatedOperator
-from master.virtual_model import Beliefs
-from netem.shaper import ChannelShaper, ShapeConfig
-from slave.servo import SlaveController, SlaveParams
-from slave.simulated import SimulatedHardware
-
 from common import wire
-from common.physics import ArmParams
-from common.app.scenario import Scenario
-
-MASTER_COLUMNS = ("t", "x_m", "xd_m", "x_v", "f_v", "f_reflected", "v_contact", "cmd_seq", "target_N", "geo_offset_m",
-                  "env_rest_m", "k_v")
-SLAVE_COLUMNS = ("t", "x", "f", "motor_N", "x_ref", "in_contact", "contact_position_m", "cmd_seq", "cmd_age_s",
-                 "x_true", "f_true")
-
+from common.app import build
+from common.app.scenario import Scenario, ScenarioError
+from master import series as master_series
+from master.fusion import MasterVision
+from master.series import MASTER_COLUMNS
+from slave import series as slave_series
+from slave.camera import SimCamera, encode_jpeg
+from slave.series import SLAVE_COLUMNS
 
 @dataclass
 class FrameRecord:
@@ -58,37 +51,19 @@ class SimResult:
     vision: dict
 
 
-def build(sc: Scenario):
-    """Create the cores and the simulated hardware for a scenario."""
-    dt = sc.dt_s
-    env_model, env_theta = sc.true_environment()
-    hw = SimulatedHardware(sc.arm, sc.sensors, env_model, env_theta, sc.environment.rest_position_m,
-                           seed=sc.seed, x0_m=sc.operator.home_m)
-    slave = SlaveController(SlaveParams(servo=sc.servo, contact=sc.contact, sals=sc.sals, watchdog_s=sc.slave.watchdog_s,
-                                        force_range_N=sc.sensors.force_range_N), dt)
-    ap_model, ap_theta = sc.apriori_environment()
-    # the master knows the arm's design values but not its unmodelled load
-    arm_belief = ArmParams(mass_kg=sc.arm.mass_kg, damping_Ns_m=sc.arm.damping_Ns_m, load_N=sc.apriori.arm_load_N,
-                           force_limit_N=sc.arm.force_limit_N)
-    beliefs = Beliefs(arm=arm_belief, servo=sc.servo, model=ap_model, theta=ap_theta,
-                      rest_position_m=sc.apriori.rest_position_m)
-    master = MasterController(beliefs, dt, correction=sc.correction, cmd_rate_hz=sc.link.cmd_rate_hz,
-                              x0_m=sc.operator.home_m, max_round_trip_s=sc.link.max_round_trip_s)
-    operator = SimulatedOperator(sc.operator, dt, seed=sc.seed)
-    return hw, slave, master, operator
-
-
 def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     dt = sc.dt_s
     n = int(round(sc.duration_s / dt))
     if sc.link.max_round_trip_s < 2.0 * sc.link.delay_s + 10.0:
         # lock-step: the delay is known exactly, so the master's tables hold the round trip whatever is configured
         sc = dataclasses.replace(sc, link=dataclasses.replace(sc.link, max_round_trip_s=2.0 * sc.link.delay_s + 10.0))
-    hw, slave, master, operator = build(sc)
+    backend = build.hardware_from(sc)
+    hw, view = backend.hw, backend.view
+    slave = build.slave_from(sc)
+    master, operator = build.master_from(sc)
     if eq1_sign != -1.0:
         master.vm.geo.sign = eq1_sign
-    m2s = ChannelShaper(ShapeConfig(delay_s=sc.link.delay_s), seed=sc.seed)
-    s2m = ChannelShaper(ShapeConfig(delay_s=sc.link.delay_s), seed=sc.seed + 1)
+    m2s, s2m = build.link_from(sc)
     state_every = max(1, int(round(1.0 / (sc.link.state_rate_hz * dt))))
     rejects = wire.RejectCounter()
 
@@ -96,8 +71,8 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     frames: list[FrameRecord] = []
     frame_seq = 0
     if sc.camera.enabled:
-        from master.fusion import MasterVision
-        from slave.camera import SimCamera, encode_jpeg
+        if view is None:
+            raise ScenarioError("camera.enabled: the camera needs a simulated back-end's view of its world")
         cam = SimCamera(fps=sc.camera.fps, seed=sc.seed)
         vision = MasterVision(master.vm)
         vision.set_horizon(4 * sc.link.delay_s + 10.0)
@@ -108,7 +83,6 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     state_seq = 0
     params_seq = 0
     f_felt = 0.0
-    phys = hw.physics
     hw.configure()
     hw.activate()
     wall0 = time.perf_counter()
@@ -151,21 +125,10 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
         if cmd is not None:
             sent_t.append(t)
             m2s.offer(t, ("cmd", encode("cmd", t=t, **cmd)))
-        vm = master.vm
         if vision is not None:
             vision.record(t + dt)
-        mcols["t"][i] = t
-        mcols["x_m"][i] = x_m
-        mcols["xd_m"][i] = xd_m
-        mcols["x_v"][i] = vm.x_v
-        mcols["f_v"][i] = vm.virtual_force_N
-        mcols["f_reflected"][i] = f_felt
-        mcols["v_contact"][i] = vm.in_contact
-        mcols["cmd_seq"][i] = master.seq
-        mcols["target_N"][i] = operator.target_N
-        mcols["geo_offset_m"][i] = vm.geo.offset_m
-        mcols["env_rest_m"][i] = vm.env_rest_m
-        mcols["k_v"][i] = _stiffness_of(vm)
+        for c, v in zip(MASTER_COLUMNS, master_series.row(t, x_m, xd_m, f_felt, master, operator.target_N)):
+            mcols[c][i] = v
         # ---------------- slave side ----------------
         for payload in m2s.pop_due(t):
             msg = decode(payload[1], payload[0])
@@ -177,23 +140,14 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
         motor = slave.step(t, reading)
         hw.write(t, motor)
         st = slave.state_fields(t)
-        scols["t"][i] = t
-        scols["x"][i] = reading.position_m
-        scols["f"][i] = st["f_s"]
-        scols["motor_N"][i] = motor
-        scols["x_ref"][i] = slave.servo.x_ref
-        scols["in_contact"][i] = st["in_contact"]
-        cp = st["contact_position_m"]
-        scols["contact_position_m"][i] = np.nan if cp is None else cp
-        scols["cmd_seq"][i] = st["cmd_seq"]
-        scols["cmd_age_s"][i] = st["cmd_age_s"]
-        scols["x_true"][i] = phys.x_a
-        scols["f_true"][i] = phys.contact_force_N
+        for c, v in zip(SLAVE_COLUMNS, slave_series.row(t, slave, reading.position_m, motor, *view.truth_sample())
+                        if view is not None else slave_series.row(t, slave, reading.position_m, motor)):
+            scols[c][i] = v
         if i % state_every == 0:
             s2m.offer(t, ("state", encode("state", seq=state_seq, t=t, **st)))
             state_seq += 1
         if cam is not None and cam.due(t):
-            img = cam.render_image(t, phys.x_a, phys.x_b, phys.rest_position_m)
+            img = cam.render_image(t, *view.scene_sample())
             jpeg = encode_jpeg(img, sc.camera.quality)
             s2m.offer(t, ("frame", encode("frame", seq=frame_seq, t=t, jpeg=jpeg, width=img.shape[1],
                                           height=img.shape[0], quality=sc.camera.quality, capture_t=t,
@@ -231,20 +185,13 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
         vinfo = dict(frames_sent=frame_seq, frames_ok=vision.intake.frames_ok, frames_dropped=dict(vision.intake.dropped),
                      vision_estimate_m=vision.intake.estimate_m, vision_updates=vision.vision_updates,
                      first_correction_t_s=vision.first_correction_t_s)
-    return SimResult(sc, mcols, scols, np.asarray(sent_t), params_log, hw.truth(), final_params, valid, wall, stats,
+    return SimResult(sc, mcols, scols, np.asarray(sent_t), params_log, view.nominal() if view is not None else {},
+                     final_params, valid, wall, stats,
                      frames, vinfo)
 
 
 def _stats_dict(s) -> dict:
     try:
-        import dataclasses
         return dataclasses.asdict(s)
     except TypeError:
         return {k: getattr(s, k) for k in dir(s) if not k.startswith("_") and isinstance(getattr(s, k), (int, float))}
-
-
-def _stiffness_of(vm) -> float:
-    try:
-        return vm.env_theta[vm.env_model.param_names.index("stiffness")]
-    except ValueError:
-        return float("nan")

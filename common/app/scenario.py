@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from master.operator import OperatorParams
+from master.virtual_model import CORRECTIONS
 from slave.contact import ContactParams
 from slave.servo import SalsParams
 from slave.simulated import SensorParams
@@ -95,6 +96,13 @@ class SlaveSection:
 
 
 @dataclass
+class HardwareSection:
+    """Which HAL back-end the slave drives, by name (``common.app.build.BACKENDS``)."""
+
+    backend: str = "simulated"
+
+
+@dataclass
 class Scenario:
     name: str = "paper"
     description: str = ""
@@ -111,6 +119,7 @@ class Scenario:
     contact: ContactParams = field(default_factory=ContactParams)
     sals: SalsParams = field(default_factory=SalsParams)
     slave: SlaveSection = field(default_factory=SlaveSection)
+    hardware: HardwareSection = field(default_factory=HardwareSection)
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
@@ -146,8 +155,8 @@ class Scenario:
             bad("duration_s", f"must be > 0, got {self.duration_s}")
         if not (0 < self.dt_s <= 0.01):
             bad("dt_s", f"must be in (0, 0.01] s, got {self.dt_s}")
-        if self.correction not in ("none", "geometric", "full", "direct"):
-            bad("correction", f"must be none, geometric, full or direct, got {self.correction!r}")
+        if self.correction not in CORRECTIONS:
+            bad("correction", f"must be {', '.join(CORRECTIONS[:-1])} or {CORRECTIONS[-1]}, got {self.correction!r}")
         if not (self.link.delay_s >= 0) or not math.isfinite(self.link.delay_s):
             bad("link.delay_s", f"must be >= 0, got {self.link.delay_s}")
         if not (self.link.max_round_trip_s > 0) or not math.isfinite(self.link.max_round_trip_s):

@@ -13,13 +13,14 @@ from pathlib import Path
 
 from common import metrics as metrics_mod
 from common.app import run_report as report, scenario as scenario_mod
+from master.virtual_model import CORRECTIONS
 
 
 def add_arguments(p) -> None:
     p.add_argument("--scenario", default="paper", help="scenario name (%s) or a TOML file" % ", ".join(scenario_mod.available()))
     p.add_argument("--delay", type=float, help="one-way delay in seconds (overrides the scenario)")
     p.add_argument("--duration", type=float, help="simulated seconds")
-    p.add_argument("--correction", choices=["none", "geometric", "full", "direct"], help="what the master corrects")
+    p.add_argument("--correction", choices=CORRECTIONS, help="what the master corrects")
     p.add_argument("--hidden", action="append", metavar="EFFECT", help="hide an effect in the environment "
                    "(coulomb, hunt_crossley, cubic_stiffness, quadratic_damping); repeatable")
     p.add_argument("--seed", type=int)
@@ -59,7 +60,9 @@ def overrides_from(args) -> dict:
 
 def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
     """Run one scenario and write its outputs to ``out``; returns metrics."""
-    from common.app.lockstep import MASTER_COLUMNS, SLAVE_COLUMNS, run
+    from common.app.lockstep import run
+    from master.series import MASTER_COLUMNS
+    from slave.series import SLAVE_COLUMNS
 
     r = run(sc, progress=progress, eq1_sign=eq1_sign)
     m, aligned = metrics_mod.compute(

@@ -49,6 +49,7 @@ import time
 from array import array
 from pathlib import Path
 
+from common import wire
 from common.shell.series import SeriesLog
 
 __all__ = ["PeriodicLoop", "LatenessStats", "prepare_process", "bare_loop", "busy_loop"]
@@ -308,26 +309,6 @@ def log(line: str) -> None:
     sys.stderr.flush()
 
 
-def add_common_node_arguments(p, *, role: str) -> None:
-    """Flags every node (slave, master) shares."""
-    p.add_argument("--robot", default="r1", help="robot id, the key prefix teleop/<robot>/... (default r1)")
-    p.add_argument("--record", metavar="DIR",
-                   help=f"record what the node sends and receives to DIR/{role}.mcap (one channel per key) and "
-                        f"write DIR/{role}_log.npz (the 1 kHz series metrics use) and DIR/{role}_stats.json at exit "
-                        f"(default: runs/{role}-<robot>-<date>-<time>, under $TELEOP_RUNS_DIR if set)")
-    p.add_argument("--no-record", action="store_true", help="leave no recording of this run")
-    p.add_argument("--record-chunk-s", type=float, default=60.0, metavar="S",
-                   help=f"with --record: keep at most S s of the 1 kHz series in memory; older ones wait in "
-                        f"DIR/{role}_log.spill/ until the npz is written at exit (default 60)")
-    p.add_argument("--duration", type=float, metavar="S", help="run S seconds, then stop cleanly (default: until "
-                   "SIGINT/SIGTERM)")
-    p.add_argument("--stats", metavar="FILE", help="write a JSON summary (loop lateness, counters) to FILE at exit")
-    p.add_argument("--status-every", type=float, default=1.0, metavar="S",
-                   help="status line to stderr every S seconds (0: none; default 1)")
-    p.add_argument("--spin-us", type=float, default=250.0, metavar="US",
-                   help="busy-wait the last US microseconds before each deadline (default 250; 0: sleep only)")
-
-
 def write_json(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -353,42 +334,6 @@ def save_or_log(node: str, path: Path, save) -> bool:
             except OSError:
                 pass
         return False
-
-
-def open_recorder(args, role: str, metadata: dict | None = None):
-    """The node's MCAP recorder, or None with ``--no-record``; sets ``args.record`` to the folder used.
-
-    Every run leaves a recording unless told not to: without ``--record DIR`` it goes to
-    ``runs/<role>-<robot>-<YYYYmmdd-HHMMSS>`` (``$TELEOP_RUNS_DIR`` instead of ``runs``). A default folder that
-    cannot be made costs the recording (one line), not the run; a ``--record DIR`` that cannot be made is an
-    error (exit 2).
-    """
-    if getattr(args, "no_record", False):
-        args.record = None
-        return None
-    explicit = bool(args.record)
-    if not explicit:
-        import os
-
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        args.record = str(Path(os.environ.get("TELEOP_RUNS_DIR") or "runs") / f"{role}-{args.robot}-{stamp}")
-    from common.shell.recording import Recorder
-
-    d = Path(args.record)
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        rec = Recorder(d / f"{role}.mcap", node=role, clock="monotonic", metadata=metadata or {})
-    except OSError as e:
-        reason = e.strerror or str(e)
-        if explicit:
-            print(f"teleop {role}: error: --record {d}: {reason}", file=sys.stderr)
-            raise SystemExit(2)
-        log(f"{role}: cannot record to {d}: {reason} (running without a recording; give --record DIR)")
-        args.record = None
-        return None
-    if not explicit:
-        log(f"{role}: recording to {d} (--no-record: none)")
-    return rec
 
 
 def cpu_seconds() -> float:
@@ -442,8 +387,6 @@ def stop_child(proc, conn, join_s: float = 2.0) -> None:
 def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, who: str):
     """``wire.decode(payload, kind)``, or ``None`` for a malformed message: counted in ``rejects`` (a
     ``wire.RejectCounter``) and logged, at most once per key per second, as one line starting with ``who``."""
-    from common import wire
-
     try:
         return wire.decode(payload, kind)
     except wire.WireError as e:
@@ -465,11 +408,11 @@ def ticks(loop: "PeriodicLoop", stop: "StopFlag"):
         yield t
 
 
-def series_log(args, role: str, columns, rate_hz: float, suffix: str = "log"):
-    """The node's ``SeriesLog`` for ``--record DIR`` (None without it): chunks of ``--record-chunk-s`` spill to
-    ``DIR/<role>_<suffix>.spill/`` so memory stays bounded on runs of hours."""
-    if not args.record:
+def series_log(record_dir, role: str, columns, rate_hz: float, *, chunk_s: float = 60.0, suffix: str = "log"):
+    """The node's ``SeriesLog`` for a recording in ``record_dir`` (None without one): chunks of ``chunk_s`` seconds
+    spill to ``record_dir/<role>_<suffix>.spill/`` so memory stays bounded on runs of hours."""
+    if record_dir is None:
         return None
-    rows = max(1, int(round(max(args.record_chunk_s, 1e-3) * rate_hz)))
-    return SeriesLog(columns, spill_dir=Path(args.record) / f"{role}_{suffix}.spill", chunk_rows=rows,
+    rows = max(1, int(round(max(chunk_s, 1e-3) * rate_hz)))
+    return SeriesLog(columns, spill_dir=Path(record_dir) / f"{role}_{suffix}.spill", chunk_rows=rows,
                      log=lambda line: log(f"{role}: {line}"))

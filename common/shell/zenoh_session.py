@@ -1,8 +1,9 @@
-"""Zenoh plumbing shared by the nodes: configuration from flags, inboxes.
+"""Zenoh plumbing shared by the nodes: configuration, inboxes, liveliness.
 
-Imperative shell. Three things live here:
+Imperative shell. Three things live here (the flags that feed :func:`make_config` are
+``common.app.zenoh_flags``):
 
-* :func:`add_zenoh_arguments` / :func:`config_from_args` / :func:`make_config`:
+* :func:`make_config`:
   ``--connect`` / ``--listen`` (repeatable Zenoh endpoints such as
   ``tcp/127.0.0.1:7447``), ``--mode peer|client|router``, ``--zenoh-config
   FILE`` (a Zenoh JSON5 file passed through: TLS, access control, ...) and
@@ -33,35 +34,12 @@ from typing import Iterable
 import zenoh
 
 __all__ = [
-    "add_zenoh_arguments",
-    "config_from_args",
     "make_config",
     "Inbox",
     "LivelinessWatch",
     "publisher",
 ]
 
-MODES = ("peer", "client", "router")
-
-
-def add_zenoh_arguments(p, *, prefix: str = "", what: str = "", defaults: str = "") -> None:
-    """``--connect``/``--listen`` (repeatable), ``--mode``; with ``prefix="master-"``
-    the flags become ``--master-connect`` etc. (netem joins two networks)."""
-    d = prefix.replace("-", "_")
-    side = f" on the {what} side" if what else ""
-    p.add_argument(f"--{prefix}connect", dest=f"{d}connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to connect to{side}, e.g. tcp/10.0.0.2:7447 (repeatable){defaults}")
-    p.add_argument(f"--{prefix}listen", dest=f"{d}listen", action="append", default=[], metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to listen on{side}, e.g. tcp/0.0.0.0:7447 (repeatable)")
-    if not prefix:
-        p.add_argument("--mode", choices=MODES, default=None,
-                       help="Zenoh mode (default peer; use client with a router)")
-        p.add_argument("--zenoh-config", metavar="FILE",
-                       help="Zenoh JSON5 configuration file, passed through (TLS, access control, ...); "
-                            "--connect/--listen/--mode given as flags override it")
-        p.add_argument("--scout", action="store_true",
-                       help="enable Zenoh multicast scouting (off by default: nodes meet only through explicit "
-                            "endpoints, so nothing can bypass teleop netem)")
 
 
 def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode: str | None = None,
@@ -98,17 +76,6 @@ def _deepen_real_time_queue(conf: zenoh.Config) -> None:
             conf.insert_json5("transport/link/tx/queue/size/real_time", str(REAL_TIME_QUEUE_BATCHES))
     except Exception:  # pragma: no cover - a Zenoh without this setting
         pass
-
-
-def config_from_args(args, *, prefix: str = "", default_connect=(), default_listen=()) -> zenoh.Config:
-    d = prefix.replace("-", "_")
-    connect = getattr(args, f"{d}connect") or []
-    listen = getattr(args, f"{d}listen") or []
-    zfile = getattr(args, "zenoh_config", None)
-    if not connect and not listen and not zfile:
-        connect, listen = list(default_connect), list(default_listen)
-    return make_config(connect, listen, mode=getattr(args, "mode", None), zenoh_config=zfile,
-                       scout=getattr(args, "scout", False))
 
 
 def describe(conf: zenoh.Config) -> str:
@@ -201,6 +168,12 @@ class LivelinessWatch:
             else:
                 self.alive.discard(k)
             yield t, k, up
+
+    def __enter__(self) -> "LivelinessWatch":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.undeclare()
 
     def undeclare(self) -> None:
         try:
