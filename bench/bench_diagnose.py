@@ -116,7 +116,7 @@ def main(argv=None) -> int:
             row["extra_terms"] = k
             print(json.dumps(row), flush=True)
         if dg is not None:
-            from common import diagnose_report
+            from common.diagnosis import report_html as diagnose_report
 
             t0 = time.perf_counter()
             diagnose_report.write_report(dg, Path(tmp) / "report", "bench")

@@ -161,7 +161,7 @@ def test_look_alike_candidates_are_flagged_with_the_motion_that_separates_them()
 
 
 def test_advice_for_velocity_look_alikes_is_to_vary_speed_at_fixed_depth():
-    adv = D._advice("quadratic_damping", "hunt_crossley", {"v"}, {"x", "v"})
+    adv = D.advice("quadratic_damping", "hunt_crossley", {"v"}, {"x", "v"})
     assert adv.startswith("vary speed at fixed depth") and "quadratic_damping from hunt_crossley" in adv
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import diagnosis as D
+from . import records as D
 
 __all__ = ["write_report"]
 

@@ -1,0 +1,131 @@
+"""Offline model diagnosis: where the environment model fails and which effect is missing.
+
+Pure analysis (no printing, no files, no clock): arrays in, dataclasses out.
+``common/diagnose_cli.py`` is the shell (``teleop diagnose``); the package's
+``summary`` makes the JSON and text, ``report_html`` draws the HTML page.
+
+Modules (split the way pysindy splits differentiation / library / optimiser):
+``records`` (dataclasses), ``derivatives``, ``episodes`` (prepare: tare,
+spikes, contact episodes, noise floor, phases), ``effects`` (the candidate
+library behind one protocol), ``engine`` (folds, Gram blocks, held-out CV,
+grid search), ``search`` (fits and the shared nonlinear searches),
+``verdict`` (ranking, look-alikes, findings, recommendation), ``pipeline``
+(:func:`diagnose`), ``summary`` and ``report_html``.
+
+Pipeline
+--------
+1. :func:`prepare` — derivatives, contact episodes, noise floor, phases.
+
+   * **Derivatives** (when the data has no ``xd``/``xdd``): a zero-phase
+     Savitzky–Golay filter (cubic, 41 ms window at 1 kHz). Offline the whole
+     record is available, so there is no reason to accept the lag of the causal
+     state-variable filter of :mod:`common.filters`; with no lag there is no need
+     to pass the force through a matched filter either, so the fit's target is
+     the *raw* measured force and a perfect model leaves exactly the sensor
+     noise (the noise floor is then the right yardstick). A cubic SG filter
+     reproduces polynomial motion up to degree 3 exactly (ramps, holds,
+     minimum-jerk moves are nearly cubic over 41 ms) and has a −3 dB corner near
+     30 Hz; on a 1 µm encoder at 1 kHz it leaves ~4 µm/s of velocity noise and
+     ~1 mm/s² of acceleration noise. The nonlinear candidate terms (tanh(ẋ/v_s),
+     xⁿ, ...) need the state itself, not a filtered copy of it, which is the
+     other reason not to use matched filtering here.
+   * **Contact** (the paper's way): the force step. The sensor bias is the
+     free-motion force level and is tared; a contact is a stretch where the
+     smoothed force rises 8 σ above it, extended to where it is within 2 σ
+     (σ of the smoothed force); contacts under 20 ms (bounces) are left out.
+     Both edges are then located on the raw force by fitting
+     ``[x > x_c]·(s + a·(x − x_c)^p)`` (see :func:`_fit_edge`); the contact
+     position of each episode is that x_c (or ``contact_position_m``).
+   * **Spikes**: one-sample force spikes (> 10 σ off the 5-sample median; an
+     impact at contact is a momentum exchange m·Δv within a sample) are
+     reported and left out of fit and errors: no smooth model follows them.
+   * **Noise floor**: the standard deviation of the force in free motion (at
+     least 50 ms away from any contact or spike), after removing the mean of
+     each free segment.
+   * **Phases**: free motion, contact onset, loading, hold, unloading, release,
+     velocity reversal (see :func:`label_phases`).
+
+2. :func:`diagnose` — fit the model on contact samples (x_e > 0 inside an
+   episode), cross-validate it (5 contiguous folds in time), then add every
+   candidate effect of the library in turn and rank them by held-out error.
+
+   * Linear candidates: per-fold Gram blocks [model | candidate] give every
+     fold's fit at O(p³) each, from one pass over the data per candidate.
+   * ``hunt_crossley``: the exponent n in [1, 3] is searched. It is tried added
+     to the model and *replacing* stiffness+damping; the variant with the lower
+     held-out error is reported. A soft-contact model (Hunt–Crossley with no
+     linear spring) rises from zero force with zero slope, so its force step
+     shows late by an amount that differs per episode: such a model refines the
+     contact point of each episode against its loading curve
+     (:meth:`Search.episode_shifts`; counted as one parameter per episode).
+   * ``force_delay``: the force sensor lags the position by d seconds; d is
+     searched, the state is shifted by d and the model refitted.
+   * ``contact_position``: one rest position for all episodes, searched. The
+     force-step contact position assumes the object is at rest when touched; an
+     object still ringing or stuck by friction is touched elsewhere, with its
+     spring already loaded. When this candidate helps, every linear candidate
+     is also tried together with it (a one-step look-ahead: contact geometry
+     and a force effect can stand in for each other).
+   * Nonlinear parameters (n, d, the rest position) are chosen per fold on the
+     training folds only (coarse grid, fine grid, parabolic refinement, on a
+     decimated subset of at most 30 000 contact samples), so the held-out error
+     of a candidate is a true held-out error. Per-episode contact points are
+     the exception: like the force step itself they are a measurement of each
+     episode, made on that episode (one number per ~10³ samples).
+   * When a model is refitted (``--add``), the nonlinear parameters the
+     diagnosis found (n, d, the rest position) are searched again.
+   * Ties: candidates whose held-out errors are within a tenth of the noise
+     floor (or 1 %) and not significantly different (paired blocked z over 40
+     contiguous blocks, |z| < 2) rank by fewer extra parameters first. Tied
+     candidates whose effects are also correlated (≥ 0.9) on this data are
+     reported as indistinguishable, with the motion that would separate them.
+
+Recommendation rule (and why): an effect is recommended when adding it
+(a) lowers the held-out error consistently (in at least 4 of the 5 folds: a
+real effect is present all through the record, a fluke of one stretch is not),
+(b) removes at least 10 % of it, and (c) leaves the parameters plausible (within
+their bounds). If the current error is already within 1.2× the noise floor, the
+model error left is below 0.66 σ (√(1.2²−1)) — under the sensor's own noise,
+imperceptible in the reflected force — and no candidate can remove more than
+17 % of the error, so (b) also keeps the diagnosis from chasing noise. A
+consistent candidate below 10 % while the error is still well above the noise
+means the missing effect is probably not in the library: said so, nothing
+recommended.
+"""
+
+from __future__ import annotations
+
+from common import terms as T  # noqa: F401  (callers use D.T)
+
+from .derivatives import estimate_derivatives, savgol
+from .effects import parse_delay, special_effects, split_specs, state_from_specs
+from .episodes import label_phases, prepare
+from .pipeline import default_library, diagnose, fit_base_lstsq
+from .records import (PHASE_LABELS, PHASES, AddStep, Candidate, Diagnosis, Episode, Fit, Indistinguishable,
+                      ModelState, Prepared)
+from .verdict import advice
+
+__all__ = [
+    "PHASES",
+    "PHASE_LABELS",
+    "Episode",
+    "Prepared",
+    "ModelState",
+    "Fit",
+    "Candidate",
+    "Indistinguishable",
+    "AddStep",
+    "Diagnosis",
+    "savgol",
+    "estimate_derivatives",
+    "prepare",
+    "label_phases",
+    "diagnose",
+    "default_library",
+    "fit_base_lstsq",
+    "special_effects",
+    "split_specs",
+    "parse_delay",
+    "state_from_specs",
+    "advice",
+]

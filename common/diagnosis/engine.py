@@ -1,0 +1,243 @@
+"""The fitting engine: contact samples, contiguous folds, per-fold Gram blocks, held-out CV, grid search."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .records import FREE, PHASES, ModelState, Prepared
+
+
+class Engine:
+    """Contact samples, folds, blocked statistics and column builders."""
+
+    def __init__(self, prep: Prepared, folds: int = 5, blocks: int = 40, max_search: int = 30000):
+        self.p = prep
+        idx = prep.contact_idx
+        self.idx = idx
+        self.n = len(idx)
+        self.y = prep.f[idx]
+        self.K = max(2, min(folds, self.n // 20))
+        edges = np.linspace(0, self.n, self.K + 1).round().astype(int)
+        self.slices = [slice(edges[k], edges[k + 1]) for k in range(self.K)]
+        self.fold = np.zeros(self.n, dtype=np.int64)
+        for k, s in enumerate(self.slices):
+            self.fold[s] = k
+        b = max(4, min(blocks, self.n // 50))
+        self.block_edges = np.linspace(0, self.n, b + 1).round().astype(int)
+        self.phase = prep.labels[idx]
+        self.phase_code = np.clip(self.phase, 0, len(PHASES) - 1).astype(np.int64)
+        self.phase_count = np.bincount(self.phase_code, minlength=len(PHASES))
+        self.xe = prep.x_e[idx]
+        self.xd = prep.xd[idx]
+        self.xdd = prep.xdd[idx]
+        self.t = prep.t[idx]
+        step = max(1, int(math.ceil(self.n / max_search)))
+        self.sub = np.arange(0, self.n, step)
+        self.sub_fold = self.fold[self.sub]
+        self.sub_slices = []
+        for k in range(self.K):
+            w = np.flatnonzero(self.sub_fold == k)
+            self.sub_slices.append(slice(int(w[0]), int(w[-1]) + 1) if len(w) else slice(0, 0))
+        # per-episode onset times and deflection zero, for force_delay shifts
+        self.ep_of = prep._ep_of_contact
+        self.t_on = np.array([e.t_on_s for e in prep.episodes]) if prep.episodes else np.zeros(0)
+        self.xc_ep = np.array([e.contact_position_m for e in prep.episodes]) if prep.episodes else np.zeros(0)
+        self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
+        self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
+
+    # -- states -------------------------------------------------------------
+    def state_arrays(self, st: ModelState, where: np.ndarray | None = None, delay: float | None = None,
+                     shift: float | None = None):
+        """(x_e, ẋ, ẍ) on contact samples (or a subset ``where`` of them) for a model state."""
+        d = st.force_delay_s if delay is None else delay
+        dl = st.contact_shift_m if shift is None else shift
+        sel = slice(None) if where is None else where
+        if isinstance(dl, np.ndarray):
+            dl = dl[self.ep_of[sel]] if len(dl) else 0.0
+        if d == 0.0:
+            return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
+        p = self.p
+        tt = self.t[sel] - d
+        xs = np.interp(tt, p.t, p.x)
+        xds = np.interp(tt, p.t, p.xd)
+        xdds = np.interp(tt, p.t, p.xdd)
+        ep = self.ep_of[sel]
+        if len(self.t_on) and not p.contact_position_given:
+            xc = np.interp(self.t_on - d, p.t, p.x)[ep]   # position at the (shifted) force-step onset
+        elif len(self.t_on):
+            xc = self.xc_ep[ep]                            # a given contact position is a geometric fact
+        else:
+            xc = 0.0
+        return xs - xc + dl, xds, xdds
+
+    # -- columns ------------------------------------------------------------
+    @staticmethod
+    def columns(term_list, xe, xd, xdd):
+        q = sum(t.n_params for t in term_list)
+        out = np.empty((len(xe), q))
+        j = 0
+        for t in term_list:
+            out[:, j:j + t.n_params] = t.columns(xe, xd, xdd)
+            j += t.n_params
+        return out
+
+    # -- per-fold sums ------------------------------------------------------
+    def grams(self, A, y, slices):
+        K = len(slices)
+        q = A.shape[1]
+        G = np.empty((K, q, q))
+        b = np.empty((K, q))
+        yy = np.empty(K)
+        for k, s in enumerate(slices):
+            Ak = A[s]
+            G[k] = Ak.T @ Ak
+            b[k] = Ak.T @ y[s]
+            yy[k] = y[s] @ y[s]
+        return G, b, yy
+
+    @staticmethod
+    def solve(G, b):
+        """Normal equations G θ = b, solved with the columns scaled to unit norm (x³ ~ 1e-6, ẍ ~ 1)."""
+        q = len(b)
+        if q == 0:
+            return np.zeros(0)
+        s = np.sqrt(np.abs(np.diag(G)))
+        s[~(s > 0)] = 1.0
+        Gs = G / np.outer(s, s)
+        bs = b / s
+        try:
+            th = np.linalg.solve(Gs + 1e-12 * np.eye(q), bs)
+        except np.linalg.LinAlgError:
+            th = np.linalg.lstsq(Gs, bs, rcond=None)[0]
+        return th / s
+
+    def train_sse(self, G, b, yy, cols):
+        """Training SSE of every fold (fit on the others) and of all data, for a column subset."""
+        ix = np.ix_(cols, cols)
+        Gt, bt, yt = G.sum(0), b.sum(0), yy.sum()
+        out = np.empty(len(G) + 1)
+        for k in range(len(G)):
+            Gk = Gt[ix] - G[k][ix]
+            bk = bt[cols] - b[k][cols]
+            th = self.solve(Gk, bk)
+            out[k] = (yt - yy[k]) - th @ bk
+        th = self.solve(Gt[ix], bt[cols])
+        out[-1] = yt - th @ bt[cols]
+        return out
+
+    def cv(self, A, cols=None):
+        """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""
+        if cols is not None:
+            A = A[:, cols]
+        G, b, yy = self.grams(A, self.y, self.slices)
+        Gt, bt = G.sum(0), b.sum(0)
+        res = np.empty(self.n)
+        for k, sl in enumerate(self.slices):
+            th = self.solve(Gt - G[k], bt - b[k])
+            res[sl] = self.y[sl] - A[sl] @ th
+        th_all = self.solve(Gt, bt)
+        pred = A @ th_all
+        return res, th_all, pred
+
+    # -- statistics -----------------------------------------------------------
+    def block_means(self, v):
+        cs = np.concatenate([[0.0], np.cumsum(v)])
+        e = self.block_edges
+        return (cs[e[1:]] - cs[e[:-1]]) / np.maximum(e[1:] - e[:-1], 1)
+
+    def paired_z(self, r_ref, r_new):
+        """z of mean(r_ref² − r_new²) > 0 with a blocked standard error."""
+        d = r_ref * r_ref - r_new * r_new
+        bm = self.block_means(d)
+        se = float(np.std(bm, ddof=1) / math.sqrt(len(bm)))
+        m = float(np.mean(d))
+        if se <= 0:
+            return math.inf if m > 0 else (0.0 if m == 0 else -math.inf)
+        return m / se
+
+    def phase_rms(self, res):
+        s = np.bincount(self.phase_code, weights=res * res, minlength=len(PHASES))
+        return {name: float(math.sqrt(s[code] / self.phase_count[code]))
+                for code, name in enumerate(PHASES) if code != FREE and self.phase_count[code]}
+
+
+def soft_contact(names) -> bool:
+    """A model whose force rises from zero slope at contact (no linear spring): contact points need refining."""
+    names = set(names)
+    return "hunt_crossley" in names and "stiffness" not in names
+
+
+def is_tied(eng, a, b, noise: float) -> bool:
+    """Held-out errors within noise of each other: not significantly different (blocked |z| < 2) and
+    closer than a tenth of the noise floor (or 1 % of the error)."""
+    d = abs(a.rms_error_N - b.rms_error_N)
+    if d > max(0.1 * noise, 0.01 * min(a.rms_error_N, b.rms_error_N)):
+        return False
+    return abs(eng.paired_z(a.residual, b.residual)) < 2.0
+
+
+def as_episode_array(shift, n_ep: int) -> np.ndarray:
+    if isinstance(shift, np.ndarray):
+        return shift
+    return np.full(n_ep, float(shift))
+
+
+def rms_of(v) -> float:
+    return float(math.sqrt(np.mean(np.square(v)))) if len(v) else float("nan")
+
+
+# ---------------------------------------------------------------------------
+# nonlinear search (per fold, on training folds only)
+
+
+def grid_search(eng: Engine, evaluate, grids, refine_steps=7):
+    """Minimise training SSE over a product grid, per fold and for all data.
+
+    ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data).
+    Coarse grid → fine grid around the all-data minimum → per-fold argmin and
+    parabolic refinement along each axis. Returns a list of K+1 points.
+    """
+    dims = len(grids)
+
+    def run(gs):
+        shape = tuple(len(g) for g in gs)
+        vals = np.empty(shape + (eng.K + 1,))
+        for ii in np.ndindex(*shape):
+            vals[ii] = evaluate(tuple(g[i] for g, i in zip(gs, ii)))
+        return vals
+
+    coarse = run(grids)
+    best = np.unravel_index(np.argmin(coarse[..., -1]), coarse.shape[:-1])
+    fine = []
+    for d in range(dims):
+        g = grids[d]
+        i = best[d]
+        lo = g[max(i - 1, 0)]
+        hi = g[min(i + 1, len(g) - 1)]
+        fine.append(np.linspace(lo, hi, refine_steps) if hi > lo else np.array([g[i]]))
+    vals = run(fine)
+    points = []
+    for k in range(eng.K + 1):
+        v = vals[..., k]
+        ib = np.unravel_index(np.argmin(v), v.shape)
+        pt = []
+        for d in range(dims):
+            g = fine[d]
+            i = ib[d]
+            if 0 < i < len(g) - 1:
+                sl = list(ib)
+                y = []
+                for j in (i - 1, i, i + 1):
+                    sl[d] = j
+                    y.append(v[tuple(sl)])
+                den = y[0] - 2 * y[1] + y[2]
+                h = g[1] - g[0]
+                off = 0.5 * (y[0] - y[2]) / den if den > 0 else 0.0
+                pt.append(float(g[i] + max(-1.0, min(1.0, off)) * h))
+            else:
+                pt.append(float(g[i]))
+        points.append(tuple(pt))
+    return points
+

@@ -1,0 +1,327 @@
+"""The search: fit a model with held-out errors, and evaluate candidate effects against it.
+
+:class:`Search` (was ``_Diagnoser``) holds the engine and the nonlinear
+searches the effects share (hunt_crossley's n with per-episode contact points,
+the sensor delay d, one rest position); which effects exist and how each is
+evaluated is in :mod:`common.diagnosis.effects`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+from common import terms as T
+
+from .engine import Engine, as_episode_array, grid_search, rms_of
+from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
+
+__all__ = ["Search"]
+
+
+class Search:
+    def __init__(self, prep: Prepared, folds: int, progress: Callable | None):
+        self.prep = prep
+        self.eng = Engine(prep, folds=folds)
+        self.progress = progress or (lambda stage, frac=None: None)
+        e = self.eng
+        if e.n:
+            self.x0 = float(np.median(e.xe[e.xe > 0])) if np.any(e.xe > 0) else 1e-3
+            self.v0 = float(np.quantile(np.abs(e.xd), 0.75)) or 1e-3
+            self.a0 = float(np.quantile(np.abs(e.xdd), 0.75)) or 1e-3
+
+    # a fitted model --------------------------------------------------------
+    def fit(self, st: ModelState) -> Fit:
+        """Fit (and cross-validate) a model; re-tune its free nonlinear parameters first.
+
+        ``hunt_crossley``'s n and ``force_delay``'s d, when they were found by
+        the diagnosis (not given), are searched again on all contact data
+        whenever the model changes (an effect added later changes them), and a
+        soft-contact model gets its per-episode contact points refined (each
+        effect's ``retune``, in their ``retune_order``).
+        """
+        from .effects import EFFECTS
+        model = T.Model(st.specs)
+        terms = list(model.terms)
+        for eff in sorted(EFFECTS, key=lambda x: x.retune_order):
+            st, model, terms = eff.retune(self, st, model, terms)
+        e = self.eng
+        xe, xd, xdd = e.state_arrays(st)
+        A = e.columns(terms, xe, xd, xdd)
+        res, theta, pred = e.cv(A)
+        return self.make_fit(st, model, theta, res, pred)
+
+    def make_fit(self, st, model, theta, res, pred):
+        e = self.eng
+        pr = e.phase_rms(res)
+        if self.prep.free_mask.any():
+            pr = {"free_motion": rms_of(self.prep.f[self.prep.free_mask]), **pr}
+        units = model.units()
+        if st.force_delay_s:
+            units["force_delay_s"] = "s"
+        if np.any(np.asarray(st.contact_shift_m) != 0):
+            units["contact_shift_m"] = "m"
+        rms = rms_of(res)
+        return Fit(
+            state=st, param_names=list(model.param_names), theta=np.asarray(theta, float), units=units,
+            equation=model.equation(theta), rms_error_N=rms, fit_rms_error_N=rms_of(e.y - pred),
+            nrmse=rms / e.frange if e.frange > 0 else float("nan"), implausible=model.implausible(theta),
+            residual=res, predicted=pred, phase_rms=pr,
+        )
+
+    # candidates ------------------------------------------------------------
+    # candidates ------------------------------------------------------------
+    def candidates(self, st: ModelState, current: Fit, library: Sequence[str], only: str | None = None):
+        """Evaluate candidates against the current fit; ``only``: one effect spec (for --add)."""
+        from .effects import EFFECTS, effect_for_name, effect_for_spec
+        plans: dict = {}
+        if only is not None:
+            eff = effect_for_spec(only)
+            plans[eff] = [eff.plan_add(self, st, only)]
+        else:
+            have = set(T.parse_spec(s).name for s in st.specs)
+            for name in library:
+                if name in have:
+                    continue
+                eff = effect_for_name(name)
+                plan = eff.plan_library(self, st, name)
+                if plan is None:
+                    continue
+                plans.setdefault(eff, []).append(plan)
+        out: list[Candidate] = []
+        model_terms = list(T.Model(st.specs).terms)
+        own = {}
+        for eff in EFFECTS:
+            if eff in plans:
+                own[eff] = eff.evaluate(self, st, current, model_terms, plans[eff])
+                out += own[eff]
+        if only is None:
+            for eff in EFFECTS:
+                if eff in own:
+                    eff.follow_up(self, st, model_terms, own[eff], out)
+        return out
+
+    def contact_search(self, terms, st):
+        """One rest position X for all episodes (x_e = x − X), per fold and for all data."""
+        e = self.eng
+        xc = np.array([ep.contact_position_m for ep in self.prep.episodes])
+        base = as_episode_array(st.contact_shift_m, len(xc)) if isinstance(st.contact_shift_m, np.ndarray) \
+            else np.full(len(xc), float(st.contact_shift_m))
+        sub = e.sub
+        y_s = e.y[sub]
+        cols = list(range(sum(t.n_params for t in terms)))
+
+        def shifts(X):
+            return base + (xc - X)
+
+        def evaluate(pt):
+            xe, xd, xdd = e.state_arrays(st, where=sub, shift=shifts(pt[0]))
+            A = e.columns(terms, xe, xd, xdd)
+            G, b, yy = e.grams(A, y_s, e.sub_slices)
+            return e.train_sse(G, b, yy, cols)
+
+        span = 0.1 * e.depth_scale
+        grid = np.linspace(float(xc.min()) - span, float(xc.max()) + 0.5 * span, 41)
+        return grid_search(e, evaluate, [grid]), shifts
+
+    def finish(self, current: Fit, effect, spec, kind, variant, replaces, res, theta, pred, model: T.Model,
+                new_state: ModelState, extra_params: dict, extra_units: dict, own_params, n_extra, notes):
+        e = self.eng
+        rms = rms_of(res)
+        z = e.paired_z(current.residual, res)
+        r2 = res * res
+        c2 = current.residual * current.residual
+        folds_better = int(np.sum(np.bincount(e.fold, weights=r2, minlength=e.K)
+                                  < np.bincount(e.fold, weights=c2, minlength=e.K)))
+        red = 1.0 - rms / current.rms_error_N if current.rms_error_N > 0 else 0.0
+        allp = model.by_name(theta)
+        units = model.units()
+        params = {p: allp[p] for p in own_params}
+        params.update(extra_params)
+        u = {p: units[p] for p in own_params}
+        u.update(extra_units)
+        bad = model.implausible(theta)
+        for k, (lo, hi) in (("force_delay_s", DELAY_PLAUSIBLE_S),):
+            if k in extra_params and not (lo <= extra_params[k] <= hi):
+                bad.append(k)
+        # evidence: per phase before/after
+        ev = {}
+        gains = {}
+        cnt = e.phase_count
+        sb = np.bincount(e.phase_code, weights=c2, minlength=len(PHASES))
+        sa = np.bincount(e.phase_code, weights=r2, minlength=len(PHASES))
+        for code, name in enumerate(PHASES):
+            if code == FREE or cnt[code] == 0:
+                continue
+            b, a = sb[code] / cnt[code], sa[code] / cnt[code]
+            ev[name] = [math.sqrt(b), math.sqrt(a)]
+            gains[name] = (b - a) * cnt[code]
+        tot = sum(max(g, 0.0) for g in gains.values())
+        if tot > 0 and red > 0:
+            top = max(gains, key=gains.get)
+            share = gains[top] / tot
+            bb, aa = ev[top]
+            etext = (f"most of the gain ({share:.0%}) is in {PHASE_LABELS[top]}, where the error falls "
+                     f"{bb:.3g} → {aa:.3g} N")
+        else:
+            etext = "no phase gains"
+        contribution = pred - current.predicted
+        return Candidate(
+            effect=effect, spec=spec, kind=kind, variant=variant, replaces=list(replaces), rms_error_N=rms,
+            reduction=red, z=z, significant=bool(red > 0 and folds_better >= max(2, e.K - 1)), parameters=params, units=u, plausible=not bad,
+            implausible=bad, n_extra=n_extra, evidence=ev, evidence_text=etext, notes=notes, state=new_state,
+            residual=res, contribution=contribution, theta=np.asarray(theta, float), all_parameters=allp,
+            equation=model.equation(theta),
+        )
+
+    def fit_sub(self, terms, xe, xd, xdd, y):
+        """All-data least squares on (decimated) arrays; unscaled θ."""
+        A = self.eng.columns(terms, xe, xd, xdd)
+        return self.eng.solve(A.T @ A, A.T @ y)
+
+    def episode_shifts(self, terms, st, n_rounds=3):
+        """Contact point of each episode refined against the whole loading curve (soft contacts).
+
+        For a power-law contact the force stays under the noise for the first
+        tenths of a millimetre, so the force step (the paper's contact detector)
+        comes late by an amount that differs from episode to episode. With the
+        model's parameters fixed, each episode's shift δ_i (x_e → x_e + δ_i)
+        is found by a grid over ±5 % of the typical depth with parabolic
+        refinement, then the parameters are refitted; three rounds. On the
+        decimated contact samples, starting from the force-step contact points
+        (shifts are nuisance parameters of *this* model: an earlier model's are
+        discarded). Returns the per-episode shift array.
+        """
+        e = self.eng
+        sub = e.sub
+        n_ep = len(self.prep.episodes)
+        ep = e.ep_of[sub]
+        y = e.y[sub]
+        cnt = np.bincount(ep, minlength=n_ep)
+        shift = np.zeros(n_ep)   # from the force-step contact points, whatever an earlier model made of them
+        half = 0.05 * e.depth_scale
+        for r in range(n_rounds):
+            st_r = ModelState(st.specs, shift, st.force_delay_s, st.free)
+            xe, xd, xdd = e.state_arrays(st_r, where=sub)
+            theta = self.fit_sub(terms, xe, xd, xdd, y)
+            grid = np.linspace(-half, half, 25)
+            sse = np.empty((len(grid), n_ep))
+            for j, g in enumerate(grid):
+                pred = e.columns(terms, xe + g, xd, xdd) @ theta
+                sse[j] = np.bincount(ep, weights=(y - pred) ** 2, minlength=n_ep)
+            jb = np.argmin(sse, axis=0)
+            h = grid[1] - grid[0]
+            inner = (jb > 0) & (jb < len(grid) - 1)
+            ii = np.clip(jb, 1, len(grid) - 2)
+            cols = np.arange(n_ep)
+            y0, y1, y2 = sse[ii - 1, cols], sse[ii, cols], sse[ii + 1, cols]
+            den = y0 - 2 * y1 + y2
+            off = np.where(inner & (den > 0), 0.5 * (y0 - y2) / np.where(den > 0, den, 1.0), 0.0)
+            delta = grid[jb] + np.clip(off, -1, 1) * h * inner
+            delta[cnt < 10] = 0.0
+            shift = shift + delta
+            half = max(2.5 * h, 1e-9)
+        return shift
+
+    @staticmethod
+    def hc(n):
+        return T.parse_spec(f"hunt_crossley(n={round(float(n), 3):g})")
+
+    def hc_search(self, kept, st, fixed_n, refine_shifts):
+        """Exponent n of hunt_crossley added to ``kept`` (per fold and for all data), and the state.
+
+        Grid over n in [1, 3] (0.1, then a fine grid and parabolic refinement)
+        on the training folds of the decimated contact samples. For a soft
+        contact model (no linear spring left) each episode's contact point is
+        then refined at the best n and n searched again around it.
+        """
+        e = self.eng
+        sub = e.sub
+        y_s = e.y[sub]
+        qcols = list(range(sum(t.n_params for t in kept) + 2))
+
+        def search(state, grid):
+            if len(grid) == 1:
+                return [(float(grid[0]),)] * (e.K + 1)
+            xe, xd, xdd = e.state_arrays(state, where=sub)
+
+            def evaluate(pt):
+                A = e.columns(kept + [self.hc(pt[0])], xe, xd, xdd)
+                G, b, yy = e.grams(A, y_s, e.sub_slices)
+                return e.train_sse(G, b, yy, qcols)
+
+            return grid_search(e, evaluate, [grid])
+
+        grid = np.array([float(fixed_n)]) if fixed_n is not None else np.round(
+            np.arange(HC_N_RANGE[0], HC_N_RANGE[1] + 1e-9, 0.1), 3)
+        if refine_shifts:   # contact points are re-estimated for this model: start from the force steps
+            st = ModelState(st.specs, 0.0, st.force_delay_s, st.free, None)
+        pts = search(st, grid)
+        st_v = st
+        if refine_shifts and len(self.prep.episodes) and not self.prep.contact_position_given:
+            shifts = self.episode_shifts(kept + [self.hc(pts[-1][0])], st)
+            st_v = ModelState(st.specs, shifts, st.force_delay_s, st.free, None)
+            if fixed_n is None:
+                n0 = pts[-1][0]
+                pts = search(st_v, np.round(np.arange(max(HC_N_RANGE[0], n0 - 0.3),
+                                                      min(HC_N_RANGE[1], n0 + 0.3) + 1e-9, 0.05), 4))
+        return pts, st_v
+
+    def cv_per_fold(self, terms_of_fold, st, delays=None, shifts=None):
+        """Held-out residuals where fold k uses ``terms_of_fold(k)`` (delay ``delays[k]``, shift ``shifts[k]``).
+
+        One column build and one set of per-fold Gram matrices per distinct
+        (terms, delay, shift), so folds that chose the same nonlinear parameters share them.
+        """
+        e = self.eng
+        res = np.empty(e.n)
+        states = {}
+        built = {}
+        for k, sl in enumerate(e.slices):
+            d = None if delays is None else float(delays[k])
+            sk = None if shifts is None else k
+            if shifts is not None:
+                for j in range(k):
+                    if np.array_equal(shifts[j], shifts[k]):
+                        sk = j
+                        break
+            terms = terms_of_fold(k)
+            key = (tuple(t.spec for t in terms), d, sk)
+            if key not in built:
+                if (d, sk) not in states:
+                    states[(d, sk)] = e.state_arrays(st, delay=d, shift=None if sk is None else shifts[sk])
+                xe, xd, xdd = states[(d, sk)]
+                A = e.columns(terms, xe, xd, xdd)
+                built[key] = (A,) + e.grams(A, e.y, e.slices)[:2]
+            A, G, b = built[key]
+            th = e.solve(G.sum(0) - G[k], b.sum(0) - b[k])
+            res[sl] = e.y[sl] - A[sl] @ th
+        return res
+
+    def fit_all(self, terms, st):
+        e = self.eng
+        xe, xd, xdd = e.state_arrays(st)
+        A = e.columns(terms, xe, xd, xdd)
+        th = e.solve(A.T @ A, A.T @ e.y)
+        return th, A @ th
+
+    def delay_search(self, terms, st, fixed_d=None):
+        """Sensor delay d (absolute, s) per fold and for all data: grid over [−20, 100] ms, refined."""
+        e = self.eng
+        if fixed_d is not None:
+            return [(float(fixed_d),)] * (e.K + 1)
+        sub = e.sub
+        y_s = e.y[sub]
+        cols = list(range(sum(t.n_params for t in terms)))
+
+        def evaluate(pt):
+            xe, xd, xdd = e.state_arrays(st, where=sub, delay=pt[0])
+            A = e.columns(terms, xe, xd, xdd)
+            G, b, yy = e.grams(A, y_s, e.sub_slices)
+            return e.train_sse(G, b, yy, cols)
+
+        step = max(self.prep.dt_s, 0.002)
+        grid = np.arange(DELAY_RANGE_S[0], DELAY_RANGE_S[1] + 1e-12, step)
+        return grid_search(e, evaluate, [grid])
