@@ -21,6 +21,10 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
+from common import diagnosis as D
+from common.diagnosis.summary import result_json
 from common.shell import runtime as rt
 
 __all__ = ["LiveDiagnosis", "diagnose_arrays"]
@@ -30,11 +34,6 @@ MAX_CANDIDATES = 6
 
 def diagnose_arrays(t, x, f, model_specs) -> dict:
     """One diagnosis of (t, x, f) against ``model_specs``; a compact, JSON-able dict (or ``{"error": ...}``)."""
-    import numpy as np
-
-    from common import diagnosis as D
-    from common.app import diagnose_cmd as diagnose_cli
-
     t0 = time.perf_counter()
     t = np.asarray(t, float)
     x = np.asarray(x, float)
@@ -46,7 +45,7 @@ def diagnose_arrays(t, x, f, model_specs) -> dict:
         dg = D.diagnose(prep, model=list(model_specs))
     except ValueError as e:
         return {**base, "error": str(e), "elapsed_s": round(time.perf_counter() - t0, 3)}
-    r = diagnose_cli.result_json(dg, "live", None, {})
+    r = result_json(dg, "live", None, {})
     keep = ("samples", "dt_s", "duration_s", "model", "specs", "equation", "parameters", "units", "implausible",
             "rms_error_N", "nrmse", "noise_floor_N", "contact_episodes", "contact_samples", "phase_summary",
             "findings", "largest_errors", "recommendation", "recommendation_text", "notes")

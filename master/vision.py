@@ -46,6 +46,10 @@ from itertools import combinations
 import cv2
 import numpy as np
 
+from common.jpeg import (EMPTY, FAULTS, NOT_JPEG, STALE, TOO_LARGE, TRUNCATED, UNDECODABLE, WRONG_SIZE,  # noqa: F401
+                         FrameError, decode_frame, jpeg_dimensions)
+from common.scene import CalibrationTarget, SceneGeometry
+
 __all__ = [
     "FAULTS", "EMPTY", "NOT_JPEG", "TRUNCATED", "UNDECODABLE", "WRONG_SIZE", "TOO_LARGE", "STALE",
     "FrameError", "jpeg_dimensions", "decode_frame",
@@ -54,150 +58,6 @@ __all__ = [
     "LIVE_COLOR", "PREDICTED_COLOR", "draw_overlay", "fuse", "overlay_error",
     "PredictionHistory", "SlaveClockMap", "VisionFrame", "FrameIntake",
 ]
-
-# ---------------------------------------------------------------------------------------------
-# Decoding untrusted frames
-# ---------------------------------------------------------------------------------------------
-
-EMPTY = "empty"               # no bytes (or not bytes at all)
-NOT_JPEG = "not_jpeg"         # does not start with a JPEG start-of-image marker
-TRUNCATED = "truncated"       # ends before its header or before the end-of-image marker
-UNDECODABLE = "undecodable"   # malformed header, or the decoder gave up
-WRONG_SIZE = "wrong_size"     # width x height is not the expected one
-TOO_LARGE = "too_large"       # the header declares more pixels than allowed
-STALE = "stale"               # captured too long before the newest slave time known, or out of order
-FAULTS = (EMPTY, NOT_JPEG, TRUNCATED, UNDECODABLE, WRONG_SIZE, TOO_LARGE, STALE)
-
-MAX_PIXELS = 4096 * 4096
-
-
-class FrameError(ValueError):
-    """A dropped frame: ``fault`` is a code from :data:`FAULTS`, ``message`` says what is wrong."""
-
-    def __init__(self, fault: str, message: str):
-        super().__init__(fault, message)
-        self.fault = fault
-        self.message = message
-
-    def __str__(self) -> str:
-        return f"{self.fault}: {self.message}"
-
-
-# start-of-frame markers (baseline, progressive, lossless, ...); C4 (DHT), C8 (JPG), CC (DAC) are not
-_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-_STANDALONE = frozenset(range(0xD0, 0xD8)) | {0x01, 0xD8}
-
-
-def jpeg_dimensions(jpeg) -> tuple[int, int]:
-    """(height, width) from a JPEG's frame header, without decoding; :class:`FrameError` if there is none."""
-    b = bytes(jpeg) if not isinstance(jpeg, bytes) else jpeg
-    n = len(b)
-    if n == 0:
-        raise FrameError(EMPTY, "no bytes")
-    if n < 4 or b[0] != 0xFF or b[1] != 0xD8:
-        raise FrameError(NOT_JPEG, f"no JPEG start-of-image marker (first bytes {b[:4].hex()})")
-    i = 2
-    while True:
-        if i >= n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} before a frame header")
-        if b[i] != 0xFF:
-            raise FrameError(UNDECODABLE, f"expected a marker at byte {i}, found 0x{b[i]:02x}")
-        while i < n and b[i] == 0xFF:  # fill bytes
-            i += 1
-        if i >= n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} inside a marker")
-        m = b[i]
-        i += 1
-        if m in _STANDALONE:
-            continue
-        if m == 0xD9:
-            raise FrameError(UNDECODABLE, "end-of-image marker before any frame header")
-        if m == 0xDA:
-            raise FrameError(UNDECODABLE, "scan data before any frame header")
-        if i + 2 > n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} inside segment 0x{m:02x}")
-        length = (b[i] << 8) | b[i + 1]
-        if length < 2:
-            raise FrameError(UNDECODABLE, f"segment 0x{m:02x} has length {length}")
-        if m in _SOF:
-            if i + 7 > n:
-                raise FrameError(TRUNCATED, f"ends at byte {n} inside the frame header")
-            h = (b[i + 3] << 8) | b[i + 4]
-            w = (b[i + 5] << 8) | b[i + 6]
-            if h == 0 or w == 0:
-                raise FrameError(UNDECODABLE, f"frame header declares {w}x{h}")
-            return h, w
-        i += length
-
-
-def decode_frame(jpeg, expected_shape=None, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
-    """Untrusted JPEG bytes -> BGR uint8 image (H, W, 3); :class:`FrameError` if it must be dropped.
-
-    ``expected_shape``: (height, width[, 3]) the frame must have, checked from
-    the header before any pixel is decoded. A frame must end with its
-    end-of-image marker (a truncated transfer is refused, not shown half-grey).
-    """
-    if not isinstance(jpeg, (bytes, bytearray, memoryview)):
-        raise FrameError(EMPTY, f"expected bytes, got {type(jpeg).__name__}")
-    h, w = jpeg_dimensions(jpeg)
-    if h * w > max_pixels:
-        raise FrameError(TOO_LARGE, f"header declares {w}x{h} = {w * h} pixels, at most {max_pixels} allowed")
-    if expected_shape is not None and (h, w) != (int(expected_shape[0]), int(expected_shape[1])):
-        raise FrameError(WRONG_SIZE, f"frame is {w}x{h}, expected {int(expected_shape[1])}x{int(expected_shape[0])}")
-    if b"\xff\xd9" not in bytes(jpeg[-32:]):
-        raise FrameError(TRUNCATED, f"no end-of-image marker in the last bytes of {len(jpeg)}")
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FrameError(UNDECODABLE, "the JPEG decoder gave up")
-    if img.shape[:2] != (h, w):  # pragma: no cover - a decoder disagreeing with the header
-        raise FrameError(UNDECODABLE, f"decoded {img.shape[1]}x{img.shape[0]}, header said {w}x{h}")
-    return img
-
-
-# ---------------------------------------------------------------------------------------------
-# Scene knowledge and calibration
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CalibrationTarget:
-    """The calibration target as printed: dots at ``x_m`` along the axis, ``below_axis_m`` under it.
-
-    Same defaults as ``slave.camera.CalibrationTarget`` (the slave site's
-    target); this is the master's copy of the target's data sheet.
-    """
-
-    x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
-    below_axis_m: float = 0.05
-    radius_m: float = 0.004
-
-
-@dataclass(frozen=True)
-class SceneGeometry:
-    """Sizes the master believes for the line frame and for where to look (m)."""
-
-    block_length_m: float = 0.03
-    block_height_m: float = 0.07
-    spring_length_m: float = 0.05
-    spring_amplitude_m: float = 0.012
-    spring_coils: int = 7
-    mount_length_m: float = 0.012
-    mount_height_m: float = 0.09
-    rod_half_height_m: float = 0.005
-    pad_length_m: float = 0.015
-    pad_half_height_m: float = 0.015
-    ground_below_axis_m: float = 0.035
-
-    @property
-    def block_band_m(self) -> tuple[float, float]:
-        """Heights (y, m) where a scan along the axis crosses the block but never the arm."""
-        return self.pad_half_height_m + 0.004, self.block_height_m / 2 - 0.005
-
-    @property
-    def arm_band_m(self) -> tuple[float, float]:
-        """Heights (y, m) where a scan along the axis runs inside the rod and the tool pad."""
-        h = 0.7 * self.rod_half_height_m
-        return -h, h
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,9 @@ from collections import deque
 from dataclasses import dataclass
 
 from common import wire
+from common.jpeg import encode_jpeg
 from common.shell import runtime as rt
+from master.fusion import MasterVision
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -110,8 +112,6 @@ class VisionCore:
 
     def __init__(self, uses_geometry: bool, *, horizon_s: float = 120.0, frame_shape=(480, 640),
                  max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0):
-        from .fusion import MasterVision
-
         self.view = _ModelView(uses_geometry)
         self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s)
         self.vision.set_horizon(horizon_s)
@@ -172,8 +172,6 @@ class VisionCore:
         out["frame"] = (res.t_s, res.capture_t_s, res.capture_master_t_s, dict(res.error), res.corrected)
         keep = self.record_every > 0 and (self.results - 1) % self.record_every == 0
         if keep or self.want_jpeg:
-            from slave.camera import encode_jpeg
-
             out["jpeg"] = encode_jpeg(res.image_bgr, self.quality)
         out["keep"] = keep
 

@@ -35,44 +35,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .hal import CameraFrame
+from common.jpeg import encode_jpeg
+from common.scene import CalibrationTarget, SceneGeometry
+from slave.hal import CameraFrame
 
 __all__ = ["CalibrationTarget", "SceneGeometry", "SimCamera", "encode_jpeg"]
 
 _SHIFT = 4                 # sub-pixel bits of the OpenCV drawing calls
 _ONE = 1 << _SHIFT
 _AA_GROW_PX = 0.7         # how much cv2.fillConvexPoly(LINE_AA) grows a shape, per side
-
-
-@dataclass(frozen=True)
-class CalibrationTarget:
-    """Dots on a plate parallel to the axis (what the master knows of it).
-
-    ``x_m``: the dots' positions along the axis; ``below_axis_m``: how far the
-    dots' line lies below the axis of motion; ``radius_m``: dot radius.
-    ``master.vision.CalibrationTarget`` has the same defaults.
-    """
-
-    x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
-    below_axis_m: float = 0.05
-    radius_m: float = 0.004
-
-
-@dataclass(frozen=True)
-class SceneGeometry:
-    """Physical sizes of the scene's parts (m). The block's face is x_b, the arm tip x_a."""
-
-    block_length_m: float = 0.03      # along the axis, from the contact face to the back
-    block_height_m: float = 0.07      # centred on the axis, standing on the ground
-    spring_length_m: float = 0.05     # block back to mount at rest
-    spring_amplitude_m: float = 0.012
-    spring_coils: int = 7
-    mount_length_m: float = 0.012
-    mount_height_m: float = 0.09
-    rod_half_height_m: float = 0.005
-    pad_length_m: float = 0.015       # tool pad, its leading face is the arm tip
-    pad_half_height_m: float = 0.015
-    ground_below_axis_m: float = 0.035
 
 
 # colours (BGR); luminance: wall ≈ 195, block ≈ 125 and strongly orange, arm ≈ 40
@@ -87,17 +58,6 @@ _BLOCK = (24, 106, 214)
 _BLOCK_DARK = (18, 80, 170)
 _SPRING = (70, 70, 74)
 _MOUNT = (92, 94, 98)
-
-
-def encode_jpeg(image: np.ndarray, quality: int = 80) -> bytes:
-    """JPEG bytes of a BGR uint8 image (OpenCV's encoder, 4:2:0)."""
-    q = int(quality)
-    if not 1 <= q <= 100:
-        raise ValueError(f"JPEG quality must be 1..100, got {quality!r}")
-    ok, buf = cv2.imencode(".jpg", image, (cv2.IMWRITE_JPEG_QUALITY, q))
-    if not ok:  # pragma: no cover - OpenCV refuses only impossible images
-        raise ValueError("cv2.imencode refused the image")
-    return buf.tobytes()
 
 
 class SimCamera:

@@ -50,11 +50,11 @@ class _Clock:
 @pytest.fixture()
 def console_on_a_core():
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
     from master.console import Console, DrivenOperator
 
     sc = scenario_mod.load("quick", {})
-    _hw, _slave, master, sim_op = build(sc)
+    master, sim_op = build.master_from(sc)
     clock = _Clock()
     op = DrivenOperator(sim_op, clock=clock)
     con = Console(0, master=master, operator=op, info={"robot": "t", "terms_available": ["coulomb"]}).start()

@@ -121,11 +121,11 @@ def test_core_a_burst_of_late_commands_is_refused_a_steady_slower_link_is_follow
 
 def test_core_the_master_keeps_the_virtual_force_when_the_slave_is_lost_fades_direct_mode_and_resyncs_piece_by_piece():
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
 
     def master_for(correction):
         sc = scenario_mod.load("paper", {"correction": correction})
-        _, _, master, _ = build(sc)
+        master, _ = build.master_from(sc)
         return master
     m = master_for("full")
     t, x = 0.0, 0.0
@@ -687,10 +687,10 @@ def test_commands_outside_the_workspace_or_too_fast_are_clamped_by_the_slave_and
 def test_a_command_oscillating_faster_than_the_rate_limit_never_drives_the_arm_faster_than_the_limit():
     """Core level, lock-step: the slave's controller on the simulated arm, commands at 100 Hz."""
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
 
     sc = scenario_mod.load("paper")
-    hw, slave, _, _ = build(sc)
+    hw, slave = build.hardware_from(sc).hw, build.slave_from(sc)
     hw.configure()
     hw.activate()
     w = 2 * math.pi * 10.0

@@ -53,11 +53,11 @@ def run30(tmp_path_factory):
 def test_the_masters_tables_are_sized_from_max_round_trip_x_rate_and_a_longer_round_trip_is_counted_not_used():
     """Core level: what the master keeps for aligning answers is max_round_trip_s x each rate, no more."""
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
     from master.vision_worker import VisionWorker
 
     sc = scenario_mod.load("paper", {"link.max_round_trip_s": 2.0})
-    _, _, master, _ = build(sc)
+    master, _ = build.master_from(sc)
     assert master._sent.maxlen == 201 and master.vm.geo._max == 2001  # 2 s x 100 Hz commands, x 1 kHz history
     vw = VisionWorker(master.vm, mode="thread", horizon_s=sc.link.max_round_trip_s)
     assert vw._snaps.maxlen == 401 and vw._states.maxlen == 1000

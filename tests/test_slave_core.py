@@ -269,9 +269,9 @@ def test_force_spikes_and_saturation_do_not_spoil_sals_or_move_the_object():
 
 def test_the_simulated_drive_switches_the_torque_off_and_brakes_when_the_servo_stops_writing():
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
 
-    hw, _, _, _ = build(scenario_mod.load("paper"))
+    hw = build.hardware_from(scenario_mod.load("paper")).hw
     hw.configure()
     hw.activate()
     hw.read(0.0)
@@ -287,9 +287,10 @@ def test_the_simulated_drive_switches_the_torque_off_and_brakes_when_the_servo_s
 def test_after_skipped_periods_the_servo_starts_again_from_the_arm_without_a_kick():
     """A 0.382 s gap in the loop while tracking: the jump must not read as a velocity spike."""
     from common.app import scenario as scenario_mod
-    from common.app.lockstep import build
+    from common.app import build
 
-    hw, slave, _, _ = build(scenario_mod.load("paper"))
+    sc = scenario_mod.load("paper")
+    hw, slave = build.hardware_from(sc).hw, build.slave_from(sc)
     hw.configure()
     hw.activate()
     seq, k, t, after = 0, 0, 0.0, []

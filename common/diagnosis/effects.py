@@ -98,6 +98,16 @@ def state_from_specs(specs: Sequence[str]) -> ModelState:
 # the protocol
 
 
+def dependence(term, x0, v0, a0) -> set:
+    base = term.columns(np.array([x0]), np.array([v0]), np.array([a0]))
+    dep = set()
+    for name, args in (("x", (2.3 * x0, v0, a0)), ("v", (x0, -1.7 * v0, a0)), ("a", (x0, v0, -1.9 * a0 - 1.0))):
+        c = term.columns(np.array([args[0]]), np.array([args[1]]), np.array([args[2]]))
+        if not np.allclose(c, base, rtol=1e-6, atol=1e-12):
+            dep.add(name)
+    return dep
+
+
 class Effect:
     """One kind of candidate effect (see the module docstring)."""
 
@@ -126,7 +136,6 @@ class Effect:
         return st, model, terms
 
     def dependence(self, s, cand: Candidate) -> set:
-        from .verdict import dependence
         return dependence(T.parse_spec(cand.spec), s.x0, s.v0, s.a0)
 
 

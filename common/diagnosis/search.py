@@ -15,6 +15,7 @@ import numpy as np
 
 from common import terms as T
 
+from .effects import EFFECTS, effect_for_name, effect_for_spec
 from .engine import Engine, as_episode_array, grid_search, rms_of
 from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
 
@@ -42,7 +43,6 @@ class Search:
         soft-contact model gets its per-episode contact points refined (each
         effect's ``retune``, in their ``retune_order``).
         """
-        from .effects import EFFECTS
         model = T.Model(st.specs)
         terms = list(model.terms)
         for eff in sorted(EFFECTS, key=lambda x: x.retune_order):
@@ -75,7 +75,6 @@ class Search:
     # candidates ------------------------------------------------------------
     def candidates(self, st: ModelState, current: Fit, library: Sequence[str], only: str | None = None):
         """Evaluate candidates against the current fit; ``only``: one effect spec (for --add)."""
-        from .effects import EFFECTS, effect_for_name, effect_for_spec
         plans: dict = {}
         if only is not None:
             eff = effect_for_spec(only)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from .effects import dependence, effect_of_kind  # noqa: F401  (dependence: its old home)
 from .engine import is_tied, rms_of
 from .records import FREE, PHASE_LABELS, PHASES, Candidate, Fit, Indistinguishable, Prepared
 
@@ -15,16 +16,6 @@ __all__ = ["rank", "indistinguishable", "phase_spans", "phase_summary", "finding
 
 # ---------------------------------------------------------------------------
 # dependence of a term on the state, for advice on separating look-alikes
-
-
-def dependence(term, x0, v0, a0) -> set:
-    base = term.columns(np.array([x0]), np.array([v0]), np.array([a0]))
-    dep = set()
-    for name, args in (("x", (2.3 * x0, v0, a0)), ("v", (x0, -1.7 * v0, a0)), ("a", (x0, v0, -1.9 * a0 - 1.0))):
-        c = term.columns(np.array([args[0]]), np.array([args[1]]), np.array([args[2]]))
-        if not np.allclose(c, base, rtol=1e-6, atol=1e-12):
-            dep.add(name)
-    return dep
 
 
 def advice(a: str, b: str, da: set, db: set) -> str:
@@ -84,7 +75,6 @@ def indistinguishable(diag, ranked: list) -> list:
 
 
 def _cand_dependence(diag, c: Candidate) -> set:
-    from .effects import effect_of_kind
     return effect_of_kind(c.kind).dependence(diag, c)
 
 
