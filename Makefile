@@ -24,7 +24,7 @@ sim: $(STAMP)
 test: $(STAMP) chromium
 	$(BIN)/python -m pytest
 
-# tests/test_console.py drives Debian's chromium package headless (never a downloaded browser): installed here
+# tests/nodes/test_console.py drives Debian's chromium package headless (never a downloaded browser): installed here
 # when missing and we are root with apt-get; otherwise, or if that fails, that one test skips and says why
 chromium:
 	@command -v chromium >/dev/null 2>&1 || { \

@@ -82,7 +82,7 @@ class Node:
 BARE_LOOP = r"""
 import json, signal, sys, time
 sys.path.insert(0, {root!r})
-from common import rt
+from common.shell import runtime as rt
 rt.prepare_process()
 stop = rt.StopFlag().install()
 loop = rt.PeriodicLoop(0.001, spin_s={spin!r}, catch_up={catch_up!r})

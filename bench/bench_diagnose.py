@@ -11,7 +11,7 @@ Prints one JSON object per line:
   8, 16 or 32 synthetic user terms (registered like ``--effects-file`` terms);
 * ``{"bench": "report", ...}``  the HTML page and plots for the longest record.
 
-Data: ``tests/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
+Data: ``tests/helpers/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
 
     .venv/bin/python bench/bench_diagnose.py [--lengths 37.5,75,150,300,600] [--library-at 600] [--repeat 3]
 """
@@ -32,9 +32,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-import csvgen  # noqa: E402
+from tests.helpers import csvgen  # noqa: E402
 
 from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402

@@ -18,7 +18,7 @@ mass goes negative). The cure used here is *matched filtering*: the measured
 force is passed through the same H(s). Because eq. (2) is linear and H is
 linear and time invariant, H·f = m·H·ẍ + b·H·ẋ + k·H·x exactly, so the lag
 cancels out of the regression while the noise is still filtered.
-``tests/test_filters.py`` shows both estimates side by side.
+``tests/core/test_filters.py`` shows both estimates side by side.
 
 Noise gain: for white measurement noise of standard deviation σ sampled at
 ``dt``, the filtered outputs have standard deviations ``σ·g`` with
@@ -131,7 +131,7 @@ class MatchedDerivativeFilter:
     O(dt²) error of D, whatever the corner frequency. (Taking ÿ from the
     continuous state equation of a zero-order-hold filter does *not* commute
     with sampling and biases the damping estimate by tens of per cent at a
-    20 Hz corner; ``tests/test_filters.py`` guards against that.) The outputs
+    20 Hz corner; ``tests/core/test_filters.py`` guards against that.) The outputs
     refer to the previous sample: one period of extra lag.
     """
 

@@ -93,7 +93,7 @@ def default_resum_period(window: int) -> int:
     """Default ``resum_every``: ``max(10 * window, 10_000)`` updates.
 
     The compensated sums alone stay exact to ~1 ulp over 10^6 updates
-    (tests/test_sals.py); the re-summation only caps the second-order error
+    (tests/core/test_sals.py); the re-summation only caps the second-order error
     term, ~(updates since the last one)^2 * eps^2 * max|term|, at < 1e-21 of
     one term.  Ten windows keep its amortised cost < 0.1 us per update (one
     re-summation costs ~0.5 us * N, docs/performance.md); a whole window

@@ -14,7 +14,7 @@ is printed in the periodic status lines and kept in the stats.
 
 ``--record DIR`` writes ``DIR/master.mcap`` (every message sent and received,
 one channel per key), and at exit ``DIR/master_log.npz`` with the 1 kHz
-series of ``common.app.lockstep.MASTER_COLUMNS`` plus ``sent_t`` (the send time
+series of ``master.series.MASTER_COLUMNS`` plus ``sent_t`` (the send time
 of command k at index k), from which ``teleop demo`` computes the same
 metrics as ``teleop sim``; plus ``DIR/master_stats.json``.
 

@@ -16,7 +16,7 @@ Three corrections bring the model toward the remote site (section 3):
   (which equals x_m for perfect tracking), find "the same command" by the
   sequence number the slave echoes, and update the offset only in free motion
   (in contact the difference is an environment error, which the next two
-  corrections own). ``tests/test_corrections.py`` checks both signs.
+  corrections own). ``tests/sim/test_corrections.py`` checks both signs.
 * **environment position** from the slave's contact step (section 3.1);
 * **dynamic correction** — the virtual environment's parameters are replaced
   by the slave's SALS estimates (eqs. 6-10) as they arrive, when valid.

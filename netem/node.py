@@ -5,7 +5,7 @@
 (``--slave-connect/--slave-listen``). The two networks are never joined: both
 sessions have multicast scouting off and meet their peers only through the
 explicit endpoints, so the master and the slave can reach each other only
-through this process (``tests/test_nodes.py`` checks that with netem stopped
+through this process (``tests/nodes/test_nodes.py`` checks that with netem stopped
 the master side receives nothing from the slave).
 
 Forwarding: subscriber callbacks (Zenoh threads) stamp each sample with its

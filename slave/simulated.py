@@ -91,7 +91,7 @@ class SimulatedHardware(LifecycleMixin):
         The command holds until ``drive_timeout_s`` after it was written; past that (the servo process stalled
         or died) the drive switches the torque off and the holding brake engages: a viscous brake, limited to
         ``brake_force_N``, applied in 1 ms steps. Without it a stalled servo would leave the arm pushed by its
-        last command for as long as the stall lasts (38 mm in a 0.4 s stall at 0.09 m/s: tests/test_faults.py).
+        last command for as long as the stall lasts (38 mm in a 0.4 s stall at 0.09 m/s: tests/nodes/test_faults.py).
         """
         a = self._arm
         t_off = self._t_write + a.drive_timeout_s

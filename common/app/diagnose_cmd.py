@@ -190,7 +190,7 @@ def read_mcap(path, robot: str | None = None) -> dict:
     try:
         from common.shell.recording import read_recording
     except ImportError:
-        raise UserError(f"{path}: reading MCAP recordings needs common/recording.py (read_recording)") from None
+        raise UserError(f"{path}: reading MCAP recordings needs common/shell/recording.py (read_recording)") from None
     pat = re.compile(r"^teleop/([^/]+)/state$")
     rows: dict[str, list] = {}
     for rec in read_recording(path):

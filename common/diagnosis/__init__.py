@@ -1,7 +1,7 @@
 """Offline model diagnosis: where the environment model fails and which effect is missing.
 
 Pure analysis (no printing, no files, no clock): arrays in, dataclasses out.
-``common/diagnose_cli.py`` is the shell (``teleop diagnose``); the package's
+``common/app/diagnose_cmd.py`` is the shell (``teleop diagnose``); the package's
 ``summary`` makes the JSON and text, ``report_html`` draws the HTML page.
 
 Modules (split the way pysindy splits differentiation / library / optimiser):

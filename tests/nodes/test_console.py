@@ -28,7 +28,7 @@ from pathlib import Path
 
 import pytest
 
-from nodes_util import ROOT, free_ports, robot_id, wait_until
+from tests.helpers.nodes import ROOT, free_ports, robot_id, wait_until
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",

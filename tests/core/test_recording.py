@@ -1,4 +1,4 @@
-"""Claims about run recordings (common/recording.py): MCAP that Foxglove opens,
+"""Claims about run recordings (common/shell/recording.py): MCAP that Foxglove opens,
 that survives SIGKILL and a full disk, and that exports to CSV."""
 
 from __future__ import annotations

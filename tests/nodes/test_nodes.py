@@ -22,7 +22,7 @@ import pytest
 from common import wire
 from common.shell.recording import read_recording, recording_info
 from common.shell.zenoh_session import make_config
-from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
+from tests.helpers.nodes import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -9,7 +9,7 @@ from common.app import scenario
 from common.app.scenario import ScenarioError
 from common.app.sim_cmd import simulate
 from common.app.lockstep import run
-from tests.conftest import TEELOP
+from tests.helpers import TEELOP
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ from common.shell import security
 
 pytestmark = pytest.mark.network
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ROBOT = "r1"
 K = {c: f"teleop/{ROBOT}/{c}" for c in ("cmd", "model", "state", "params", "frame")}
 ALIVE_MASTER, ALIVE_SLAVE = f"teleop/{ROBOT}/alive/master", f"teleop/{ROBOT}/alive/slave"

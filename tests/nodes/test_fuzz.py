@@ -48,8 +48,8 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from common import wire
-from faults_util import BareLoop, Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
-from nodes_util import read_json
+from tests.helpers.faults import BareLoop, Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from tests.helpers.nodes import read_json
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -356,7 +356,7 @@ def test_a_message_of_another_kind_is_wrong_kind():
 def test_every_fault_code_is_documented_in_the_module_and_the_protocol():
     from pathlib import Path
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
     for fault in wire.FAULTS:
         assert f"`{fault}`" in doc, fault
 

@@ -16,7 +16,7 @@ import uuid
 
 import pytest
 
-from nodes_util import Proc, processes, read_json, robot_id
+from tests.helpers.nodes import Proc, processes, read_json, robot_id
 
 pytestmark = pytest.mark.network
 

@@ -1,6 +1,6 @@
 """teleop diagnose: claims about finding where the model fails and which effect is missing.
 
-The data come from ``tests/csvgen.py``, a generator written independently of
+The data come from ``tests/helpers/csvgen.py``, a generator written independently of
 the simulator and of ``common.terms``: a mass-spring-damper block pushed by a
 position-controlled tool, scripted presses at varied depths and speeds, 1 kHz,
 1 µm encoder, σ = 0.05 N force noise, optionally with hidden effects.
@@ -17,13 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import csvgen  # noqa: E402
+from tests.helpers import csvgen
 
 from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NOISE = 0.05
 
 _cache: dict = {}

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from tests.conftest import TEELOP
+from tests.helpers import TEELOP
 
 
 def _sim(tmp_path, *args):

@@ -21,7 +21,7 @@ import pytest
 from common import wire
 from common.shell.recording import read_recording, recording_info
 from common.shell.zenoh_session import make_config
-from nodes_util import Proc, free_ports, processes, read_json, robot_id
+from tests.helpers.nodes import Proc, free_ports, processes, read_json, robot_id
 
 zenoh = pytest.importorskip("zenoh")
 

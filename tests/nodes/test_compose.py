@@ -17,7 +17,7 @@ import pytest
 
 from common.app.cli import build_parser
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _scalar(text: str):

@@ -15,8 +15,8 @@ import time
 
 import pytest
 
-from faults_util import Node, ep, free_ports, measured, robot_id, rss_mib
-from nodes_util import read_json
+from tests.helpers.faults import Node, ep, free_ports, measured, robot_id, rss_mib
+from tests.helpers.nodes import read_json
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -48,32 +48,6 @@ def run30(tmp_path_factory):
     finally:
         for n in started:
             n.kill()
-
-
-def test_the_masters_tables_are_sized_from_max_round_trip_x_rate_and_a_longer_round_trip_is_counted_not_used():
-    """Core level: what the master keeps for aligning answers is max_round_trip_s x each rate, no more."""
-    from common.app import scenario as scenario_mod
-    from common.app import build
-    from master.vision_worker import VisionWorker
-
-    sc = scenario_mod.load("paper", {"link.max_round_trip_s": 2.0})
-    master, _ = build.master_from(sc)
-    assert master._sent.maxlen == 201 and master.vm.geo._max == 2001  # 2 s x 100 Hz commands, x 1 kHz history
-    vw = VisionWorker(master.vm, mode="thread", horizon_s=sc.link.max_round_trip_s)
-    assert vw._snaps.maxlen == 401 and vw._states.maxlen == 1000
-    assert vw._core_kwargs["horizon_s"] == 2.0
-    for i in range(5000):  # 5 s of the loop: 500 commands sent, the table keeps the last 201
-        master.step(i * 1e-3, 0.0, 0.0)
-        assert len(master.vm.geo._hist) <= 2001
-    assert len(master._sent) == 201
-    state = {"seq": 0, "t": 0.0, "x_s": 0.0, "xd_s": 0.0, "f_s": 0.0, "in_contact": False, "watchdog": "ok",
-             "limits": 0, "cmd_seq": 10, "cmd_age_s": 0.005}
-    master.on_state(5.0, state)  # answers command 10, sent 4.9 s ago: longer than 2 s, no longer in the table
-    assert master.link.unanswerable == 1 and master.link.rtt_s is None
-    master.on_state(5.0, dict(state, seq=1, cmd_seq=480))  # sent at 4.8 s: answered
-    assert master.link.unanswerable == 1 and abs(master.link.rtt_s - 0.195) < 1e-9
-    with pytest.raises(scenario_mod.ScenarioError, match="link.max_round_trip_s"):
-        scenario_mod.load("paper", {"link.max_round_trip_s": 0.0})
 
 
 @pytest.mark.usefixtures("run30")  # started first: its round trip overlaps this test

@@ -35,7 +35,7 @@ Usage::
     from tests import csvgen  # or: import csvgen (tests/ on sys.path)
     rec = csvgen.generate(hidden=["coulomb"], seed=1)
     csvgen.write_csv(path, rec)
-    python tests/csvgen.py out.csv --hidden coulomb --duration 60
+    python tests/helpers/csvgen.py out.csv --hidden coulomb --duration 60
 """
 
 from __future__ import annotations

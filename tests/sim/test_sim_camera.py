@@ -6,7 +6,7 @@ import pytest
 
 from common.app import scenario
 from common.app.sim_cmd import simulate
-from tests.conftest import TEELOP
+from tests.helpers import TEELOP
 
 
 @pytest.fixture(scope="module")

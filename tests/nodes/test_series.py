@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from common.shell.series import SeriesLog, read_spill
-from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id
+from tests.helpers.nodes import ROOT, Proc, free_ports, processes, read_json, robot_id
 
 COLS = ("t", "x", "f")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("common", "master", "slave", "netem")
 SIDES = ("master", "slave", "netem")
 CORE_FORBIDDEN = ("time", "threading", "socket", "zenoh", "argparse", "multiprocessing", "subprocess", "asyncio")

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from common import wire
 from common.shell.zenoh_session import make_config
-from nodes_util import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F401  (re-exported for the tests)
+from tests.helpers.nodes import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F401  (re-exported for the tests)
 
 import zenoh
 
@@ -247,7 +247,7 @@ def measured(what: str, **figures) -> None:
 BARE_LOOP = r"""
 import json, sys
 sys.path.insert(0, sys.argv[2])
-from common import rt
+from common.shell import runtime as rt
 rt.prepare_process()
 stop = rt.StopFlag().install()
 loop = rt.PeriodicLoop(0.001, spin_s=0.00025, catch_up=True)
