@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test sim bench clean chromium
+.PHONY: demo test sim bench clean chromium image docker-engine
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -21,7 +21,7 @@ demo: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/teleop sim --scenario paper --out runs/sim-paper
 
-test: $(STAMP) chromium
+test: $(STAMP) chromium docker-engine
 	$(BIN)/python -m pytest
 
 # tests/test_console.py drives Debian's chromium package headless (never a downloaded browser): installed here
@@ -34,8 +34,27 @@ chromium:
 	      || echo "could not install chromium: the console's browser test will skip"; \
 	  else echo "chromium is not installed: the console's browser test will skip"; fi; }
 
+# make image : the teleop-vpm image, offline: a wheelhouse from the venv, then docker build; when python:3.11-slim
+# cannot be pulled, FROM an offline Debian bookworm base made once with debootstrap (docker/build_image.py)
+image: $(STAMP)
+	$(BIN)/python docker/build_image.py
+
+# tests/test_compose.py runs the three containers with Debian's Docker engine and docker-compose (it starts dockerd
+# itself when none runs, and stops it) and makes the offline base with debootstrap: installed here when missing
+# and we are root with apt-get; otherwise, or if that fails, those tests skip and say why
+docker-engine:
+	@pk=""; command -v dockerd >/dev/null 2>&1 || pk="$$pk docker.io"; \
+	  { command -v docker-compose >/dev/null 2>&1 || docker compose version >/dev/null 2>&1; } || pk="$$pk docker-compose"; \
+	  command -v debootstrap >/dev/null 2>&1 || pk="$$pk debootstrap"; \
+	  if [ -n "$$pk" ]; then \
+	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	      echo "installing$$pk (apt-get) for the container tests"; \
+	      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$pk >/dev/null; } \
+	        || echo "could not install$$pk: the container tests will skip"; \
+	    else echo "$$pk not installed: the container tests will skip"; fi; fi
+
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache wheelhouse

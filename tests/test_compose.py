@@ -1,16 +1,35 @@
-"""compose.yaml and the Dockerfile, tested without a Docker engine.
+"""compose.yaml, compose.mtls.yaml and the Dockerfile: parsed, and run for real.
 
-compose.yaml parses (with PyYAML when it is installed, else with the small
-block-YAML reader below, which understands exactly the subset the file uses
-and fails loudly on anything else), its three services run the image's
-``teleop`` entry point with flags the CLI accepts, and their endpoints chain
-slave <- netem <- master, so the master reaches the slave only through netem.
+Without an engine: the compose files parse (with PyYAML when it is
+installed, else with the small block-YAML reader below, which understands
+exactly the subset the files use and fails loudly on anything else), their
+three services run the image's ``teleop`` entry point with flags the CLI
+accepts, and their endpoints chain slave <- netem <- master, so the master
+reaches the slave only through netem.
+
+With a Docker engine (``dockerd`` is started here when it is installed, we
+are root and none runs, and stopped afterwards; ``make test`` installs
+Debian's docker.io, docker-compose and debootstrap when root): the image is
+built as ``make image`` builds it (docker/build_image.py: wheelhouse from this
+venv, the offline Debian base when python:3.11-slim cannot be pulled), the
+three containers run a short scenario with ``compose up``, plain and over
+mutual TLS with access control, and the report of each
+(``teleop demo --report-only``) agrees with ``teleop demo`` on the same
+scenario. Time: about 2.5 min with the base image and the wheelhouse made
+(3 runs of 25 s + start-up and reports); the first time add ~3-4 min for the
+base (debootstrap) and ~1.5 min for the image.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -84,33 +103,59 @@ def read_block_yaml(text: str):
     return doc
 
 
-def load_compose() -> dict:
-    text = (ROOT / "compose.yaml").read_text()
+def interpolate(value, env: dict | None = None):
+    """Compose's ``${VAR:-default}`` / ``${VAR}`` in every string of ``value`` (env: {} = the defaults)."""
+    env = {} if env is None else env
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if isinstance(value, str):
+        def sub(m):
+            name, default = m.group(1), m.group(3)
+            if env.get(name):
+                return env[name]
+            if default is None:
+                raise ValueError(f"${{{name}}} has no default")
+            return default
+        return re.sub(r"\$\{(\w+)(:-([^}]*))?\}", sub, value)
+    return value
+
+
+def load_compose(name: str = "compose.yaml", env: dict | None = None) -> dict:
+    text = (ROOT / name).read_text()
     mine = read_block_yaml(text)
     try:
         import yaml
     except ImportError:
-        return mine
+        return interpolate(mine, env)
     theirs = yaml.safe_load(text)
     assert theirs == mine  # the small reader and PyYAML agree on this file
-    return theirs
+    return interpolate(theirs, env)
 
 
-def test_compose_file_parses_into_slave_netem_and_master_services():
-    doc = load_compose()
+COMPOSE_FILES = ["compose.yaml", "compose.mtls.yaml"]
+
+
+@pytest.mark.parametrize("name", COMPOSE_FILES)
+def test_compose_file_parses_into_slave_netem_and_master_services(name):
+    doc = load_compose(name)
+    assert set(doc) == {"services"}  # no top-level name: (Debian's docker-compose 1.29 refuses it), no version:
     assert set(doc["services"]) == {"slave", "netem", "master"}
-    for name, svc in doc["services"].items():
-        assert isinstance(svc["command"], list) and svc["command"][0] == name
+    for svc_name, svc in doc["services"].items():
+        assert isinstance(svc["command"], list) and svc["command"][0] == svc_name
         assert svc["image"] == "teleop-vpm:latest"
         assert svc.get("stop_signal") == "SIGINT"  # the nodes stop cleanly on it
-    assert doc["services"]["slave"]["build"] == "."
-    assert doc["services"]["netem"]["depends_on"] == ["slave"]
-    assert doc["services"]["master"]["depends_on"] == ["netem"]
+    assert doc["services"]["netem"]["depends_on"] == {"slave": {"condition": "service_healthy"}}
+    assert doc["services"]["master"]["depends_on"] == {"netem": {"condition": "service_healthy"}}
+    if name == "compose.yaml":
+        assert doc["services"]["slave"]["build"] == {"context": ".", "args": {"BASE": "python:3.11-slim"}}
 
 
+@pytest.mark.parametrize("name", COMPOSE_FILES)
 @pytest.mark.parametrize("service", ["slave", "netem", "master"])
-def test_each_compose_service_runs_a_teleop_command_the_cli_accepts(service):
-    argv = load_compose()["services"][service]["command"]
+def test_each_compose_service_runs_a_teleop_command_the_cli_accepts(name, service):
+    argv = load_compose(name)["services"][service]["command"]
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -138,12 +183,253 @@ def test_compose_endpoints_chain_master_to_netem_to_slave_with_the_demo_defaults
     assert netem.delay == d.delay and master.duration == d.duration
     assert master.scenario == slave.scenario == d.scenario
     assert slave.robot == netem.robot == master.robot
+    assert slave.frames == d.frames and master.wait_for_vision == 2 * d.delay + 10  # as teleop demo's camera hold
 
 
-def test_dockerfile_installs_the_package_and_runs_teleop():
+def test_mtls_compose_runs_every_node_on_its_own_certificate_and_the_tls_endpoints():
+    svcs = load_compose("compose.mtls.yaml")["services"]
+    p = build_parser()
+    slave = p.parse_args(svcs["slave"]["command"])
+    netem = p.parse_args(svcs["netem"]["command"])
+    master = p.parse_args(svcs["master"]["command"])
+    assert slave.zenoh_config == "/certs/slave.json5" and not slave.listen and not slave.connect
+    assert (netem.slave_zenoh_config, netem.master_zenoh_config) == ("/certs/netem-slave.json5",
+                                                                     "/certs/netem-master.json5")
+    assert master.zenoh_config == "/certs/master.json5" and master.connect == ["tls/netem:7448"]
+    for svc in svcs.values():
+        assert any(v.endswith(":/certs:ro") for v in svc["volumes"])  # mounted read-only
+
+
+def test_compose_settings_come_from_the_environment():
+    env = {"TELEOP_DELAY": "1", "TELEOP_DURATION": "20", "TELEOP_FRAMES": "0", "TELEOP_VISION_WAIT": "0",
+           "TELEOP_OUT": "/tmp/x"}
+    svcs = load_compose("compose.yaml", env)["services"]
+    p = build_parser()
+    assert p.parse_args(svcs["netem"]["command"]).delay == 1.0
+    m = p.parse_args(svcs["master"]["command"])
+    assert m.duration == 20.0 and m.wait_for_vision == 0.0
+    assert p.parse_args(svcs["slave"]["command"]).frames == 0.0
+    assert svcs["slave"]["volumes"] == ["/tmp/x:/out"]
+
+
+def test_dockerfile_takes_the_base_as_an_argument_and_installs_from_a_wheelhouse_when_there_is_one():
     text = (ROOT / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.1[1-9]", text, re.M)
-    assert re.search(r"^RUN pip install \.", text, re.M)
+    assert re.search(r"^ARG BASE=python:3\.11-slim$", text, re.M)
+    assert re.search(r"^FROM \$\{BASE\}", text, re.M)
+    assert "pip install --no-index --find-links /tmp/wheelhouse ." in text
     assert 'ENTRYPOINT ["teleop"]' in text
     for pkg in ("common", "master", "slave", "netem"):
         assert re.search(rf"^COPY {pkg} ", text, re.M), pkg
+
+
+def _build_image_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_image", ROOT / "docker" / "build_image.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_offline_base_is_made_from_the_bookworm_mirror_apt_already_uses(tmp_path):
+    bi = _build_image_module()
+    (tmp_path / "sources.list.d").mkdir()
+    (tmp_path / "sources.list").write_text("# deb http://old.example/debian bookworm main\n"
+                                           "deb [arch=amd64 signed-by=/k.gpg] http://mirror.example/debian bookworm "
+                                           "contrib main\n")
+    assert bi.apt_mirror(tmp_path) == "http://mirror.example/debian"
+    (tmp_path / "sources.list").write_text("deb http://mirror.example/debian bookworm-updates main\n")
+    (tmp_path / "sources.list.d" / "debian.sources").write_text(
+        "Types: deb\nURIs: http://security.example/debian-security\nSuites: bookworm-security\nComponents: main\n\n"
+        "Types: deb deb-src\n# a comment\nURIs: http://deb822.example/debian\nSuites: bookworm bookworm-updates\n"
+        "Components: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n")
+    assert bi.apt_mirror(tmp_path) == "http://deb822.example/debian"
+    (tmp_path / "sources.list.d" / "debian.sources").write_text("Types: deb\nURIs: http://x/ubuntu\nSuites: jammy\n"
+                                                                "Components: main\n")
+    assert bi.apt_mirror(tmp_path) is None  # then build_image falls back to deb.debian.org
+
+
+# ---------------------------------------------------------------------------
+# run for real: a Docker engine, the image as `make image` builds it, compose up
+
+RUN_DELAY_S = 1.0
+RUN_DURATION_S = 25.0
+IMAGE = "teleop-vpm:latest"  # what make image tags and the compose files run
+# The demo's own tolerance against the deterministic `teleop sim` (FORCE_RMS_TOLERANCE_* in the demo's test,
+# tests/test_nodes.py): a networked run lands within 0.15 N of the simulation's force RMS error (or 50 % of it).
+# A container run and a `teleop demo` run are two such samples, so each is within that of the simulation and
+# they are within twice it of each other.
+FORCE_RMS_TOLERANCE_N = 0.15
+FORCE_RMS_TOLERANCE_REL = 0.5
+
+# A run is only a sample of the scenario if its loops ran: with more than this share of 1 ms periods missed in
+# either node (the machine lent to other work: on cgroup-v1 hosts every container shares one `docker` group of
+# CPU weight 1024 against each host thread), the run is repeated once, and the second must do.
+OVERLOADED_MISSED_PCT = 20.0
+
+
+def _docker_answers() -> bool:
+    return shutil.which("docker") is not None and \
+        subprocess.run(["docker", "info"], capture_output=True, timeout=30).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory):
+    """A running Docker engine and the compose command; dockerd started here (and stopped) when need be."""
+    started = None
+    if not _docker_answers():
+        why = None
+        if shutil.which("docker") is None:
+            why = "no docker client"
+        elif shutil.which("dockerd") is None:
+            why = "no dockerd (make test installs docker.io when root)"
+        elif os.geteuid() != 0:
+            why = "dockerd is not running and starting it needs root"
+        if why is None:
+            log = open(tmp_path_factory.mktemp("dockerd") / "dockerd.log", "w")
+            started = subprocess.Popen(["dockerd"], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                       start_new_session=True)
+            end = time.monotonic() + 60
+            while time.monotonic() < end and started.poll() is None and not _docker_answers():
+                time.sleep(0.5)
+            if not _docker_answers():
+                started.terminate()
+                started.wait(timeout=30)
+                why = f"dockerd did not come up (see {log.name})"
+                started = None
+        if why is not None:
+            pytest.skip(f"no Docker engine can run here: {why}")
+    if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
+        compose = ["docker", "compose"]
+    elif shutil.which("docker-compose"):
+        compose = ["docker-compose"]
+    else:
+        compose = None
+    try:
+        if compose is None:
+            pytest.skip("no Docker engine can run here: no compose (docker compose or docker-compose)")
+        yield compose
+    finally:
+        if started is not None:
+            started.send_signal(signal.SIGTERM)  # stops its containers and its containerd
+            try:
+                started.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                started.kill()
+                started.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def image(engine):
+    """The image, built by the code `make image` runs (first time: base + wheelhouse + image, a few minutes)."""
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, str(ROOT / "docker" / "build_image.py"), "--tag", IMAGE], cwd=ROOT,
+                       capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    print(f"\nimage built in {time.monotonic() - t0:.1f} s: {r.stdout.strip().splitlines()[-1]}")
+    return IMAGE
+
+
+def _overloaded(m: dict) -> bool:
+    return any((m["demo"].get(k) or {}).get("missed_pct", 0) > OVERLOADED_MISSED_PCT
+               for k in ("master_loop", "slave_loop"))
+
+
+def _tolerance(ref: float) -> float:
+    return max(FORCE_RMS_TOLERANCE_N, FORCE_RMS_TOLERANCE_REL * ref)
+
+
+def _sample(run, what: str) -> dict:
+    m = run()
+    if _overloaded(m):
+        print(f"\n{what}: loops missed > {OVERLOADED_MISSED_PCT:g} % of their periods (machine busy): once more")
+        m = run()
+    return m
+
+
+@pytest.fixture(scope="module")
+def demo_reference(tmp_path_factory):
+    """`teleop demo` on the scenario the containers run, and `teleop sim` on it."""
+    from common import scenario as scenario_mod
+    from common.sim_cli import simulate
+
+    def run():
+        out = tmp_path_factory.mktemp("demo")
+        p = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--delay", f"{RUN_DELAY_S:g}", "--duration",
+                            f"{RUN_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--frames", "0",
+                            "--no-console"], cwd=ROOT, capture_output=True, text=True, timeout=180)
+        assert p.returncode == 0, p.stdout + p.stderr
+        return json.loads((out / "metrics.json").read_text())
+
+    demo = _sample(run, "teleop demo")
+    sc = scenario_mod.load("paper", {"link.delay_s": RUN_DELAY_S, "duration_s": RUN_DURATION_S})
+    return demo, simulate(sc, None, plots=False)
+
+
+def _compose_run(engine, compose_file: str, out: Path, extra_env: dict | None = None) -> tuple[dict, str]:
+    """compose up (the master ends after RUN_DURATION_S, the others are stopped), then the report."""
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, TELEOP_DELAY=f"{RUN_DELAY_S:g}", TELEOP_DURATION=f"{RUN_DURATION_S:g}", TELEOP_FRAMES="0",
+               TELEOP_VISION_WAIT="0", TELEOP_OUT=str(out), TELEOP_IMAGE=IMAGE, **(extra_env or {}))
+    project = f"teleoptest{os.getpid()}{out.name.replace('-', '').replace('_', '').lower()}"
+    base = [*engine, "-p", project, "-f", str(ROOT / compose_file)]
+    t0 = time.monotonic()
+    try:
+        up = subprocess.run([*base, "up", "--no-build", "--abort-on-container-exit", "--exit-code-from", "master"],
+                            cwd=ROOT, env=env, capture_output=True, text=True,
+                            timeout=RUN_DURATION_S + 2 * RUN_DELAY_S + 150)
+    finally:
+        subprocess.run([*base, "down", "--volumes", "--remove-orphans"], cwd=ROOT, env=env, capture_output=True,
+                       timeout=120)
+    log = up.stdout + up.stderr
+    assert up.returncode == 0, log[-4000:]
+    print(f"\n{compose_file}: compose up {time.monotonic() - t0:.1f} s")
+    r = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--report-only", "--out", str(out), "--no-plots"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((out / "metrics.json").read_text()), log
+
+
+def _check_against_demo(m: dict, demo_reference) -> None:
+    demo, sim = demo_reference
+    # the containers ran the scenario: contact reached and evaluated, the delay netem's, the model identified
+    assert m["first_contact_t_cmd_s"] is not None and m["evaluated_s"] > 5.0
+    assert 2 * RUN_DELAY_S <= m["demo"]["rtt_s_median"] < 2 * RUN_DELAY_S + 0.01
+    assert abs(m["params"]["stiffness"] - m["truth"]["stiffness"]) < 0.05 * m["truth"]["stiffness"]
+    assert m["demo"]["commands_received"] > 0.9 * m["demo"]["commands_sent"]
+    fe, fd, fs = m["force_rms_error_N"], demo["force_rms_error_N"], sim["force_rms_error_N"]
+    print(f"force RMS error: containers {fe:.3f} N, teleop demo {fd:.3f} N, teleop sim {fs:.3f} N")
+    assert abs(fe - fd) <= 2 * _tolerance(fs), (fe, fd, fs)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_compose_runs_slave_netem_and_master_in_three_containers_and_the_report_agrees_with_teleop_demo(
+        engine, image, demo_reference, tmp_path):
+    m = _sample(lambda: _compose_run(engine, "compose.yaml", tmp_path / f"plain{time.monotonic_ns()}")[0],
+                "compose.yaml")
+    _check_against_demo(m, demo_reference)
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_compose_over_mutual_tls_with_access_control_agrees_with_teleop_demo(engine, image, demo_reference, tmp_path):
+    certs = tmp_path / "certs"
+    r = subprocess.run([sys.executable, "-m", "common.cli", "certs", str(certs), "--robot", "r1", "--slave-host",
+                        "slave", "--hosts", "netem", "--certs-path", "/certs"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    logs = []
+
+    def run():
+        m, log = _compose_run(engine, "compose.mtls.yaml", tmp_path / f"mtls{time.monotonic_ns()}",
+                              {"TELEOP_CERTS": str(certs)})
+        logs.append(log)
+        return m
+
+    m = _sample(run, "compose.mtls.yaml")
+    # every link was TLS (the files allow no other protocol): the nodes' start lines give their endpoints
+    log = logs[-1]
+    assert "listen=['tls/0.0.0.0:7447']" in log and "connect=['tls/slave:7447']" in log
+    assert "connect=['tls/netem:7448']" in log and "tcp/" not in log
+    _check_against_demo(m, demo_reference)
