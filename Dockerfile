@@ -14,6 +14,9 @@ WORKDIR /app
 # the optional wheelhouse (pip wheel -w wheelhouse . setuptools wheel, on a host with the same Python): the glob
 # matches nothing when there is none (pyproject.toml keeps the COPY valid); with one, nothing comes from an index
 COPY pyproject.toml wheelhouse* /tmp/wheelhouse/
+# the dependencies first, in their own layer: a change of the sources alone reinstalls only the project
+RUN deps=$(ls /tmp/wheelhouse/*.whl 2> /dev/null | grep -v '/teleop_vpm-') || exit 0; \
+    pip install --no-index --find-links /tmp/wheelhouse $deps
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY master ./master
