@@ -7,7 +7,8 @@
 runs the same.) Steps:
 
 1. **Wheelhouse** (``wheelhouse/``): ``pip wheel -w wheelhouse . setuptools wheel``
-   with the host's Python, so the image installs with ``pip install
+   (the project's own wheel then removed: the image builds it from the
+   sources) with the host's Python, so the image installs with ``pip install
    --no-index --find-links`` and needs no package index (as air-gapped robot
    computers are provisioned). Rebuilt only when ``pyproject.toml`` changed.
    The wheels are for the host's Python, so it must be the image's: 3.11.
@@ -121,6 +122,8 @@ def build_wheelhouse(python: str, wheelhouse: Path) -> bool:
     if r.returncode != 0:
         tail = (r.stderr or r.stdout).strip().splitlines()
         raise BuildError(f"pip wheel failed: {tail[-1] if tail else r.returncode}")
+    for own in wheelhouse.glob("teleop_vpm-*.whl"):  # the image builds the project from its sources; without it
+        own.unlink()                                  # the wheelhouse (and the image's layer of it) stays the same
     stamp.write_text(digest + "\n")
     return True
 
