@@ -15,9 +15,10 @@ venv, the offline Debian base when python:3.11-slim cannot be pulled), the
 three containers run a short scenario with ``compose up``, plain and over
 mutual TLS with access control, and the report of each
 (``teleop demo --report-only``) agrees with ``teleop demo`` on the same
-scenario. Time: about 2.5 min with the base image and the wheelhouse made
-(3 runs of 25 s + start-up and reports); the first time add ~3-4 min for the
-base (debootstrap) and ~1.5 min for the image.
+scenario. Time: 2-4 min with the base image made (3 runs of 25 s, start-up
+and reports; a run whose loops missed > 20 % of their periods is repeated
+once); the first time on a machine add 3-4 min for the base (debootstrap)
+and 1-2 min for the image.
 """
 
 from __future__ import annotations
