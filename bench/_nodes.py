@@ -47,7 +47,7 @@ class Node:
         self._log = open(self.log_path, "w")
         if role in ("slave", "master") and "--record" not in args:
             args = [*args, "--no-record"]  # the nodes record by default; the figures here are without, unless asked
-        self.proc = subprocess.Popen([sys.executable, "-m", "common.cli", role, *args, "--stats", str(self.stats_path)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "common.app.cli", role, *args, "--stats", str(self.stats_path)],
                                      cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
@@ -82,7 +82,7 @@ class Node:
 BARE_LOOP = r"""
 import json, signal, sys, time
 sys.path.insert(0, {root!r})
-from common import rt
+from common.shell import runtime as rt
 rt.prepare_process()
 stop = rt.StopFlag().install()
 loop = rt.PeriodicLoop(0.001, spin_s={spin!r}, catch_up={catch_up!r})

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from . import wire
 from .terms import Model
 
 # fault codes of semantic refusals (wire faults are in common.wire.FAULTS)
@@ -157,8 +158,6 @@ def params_problem(msg: dict, expected: Model, arm_mass_kg: float, dt_sub_s: flo
 
 def checked_model(terms) -> Model:
     """The model of a list of term specs that can go on the wire, or ValueError (one line) naming what is wrong."""
-    from . import wire
-
     terms = list(terms)
     if len(terms) > wire.MAX_MODEL_TERMS:
         raise ValueError(f"a model has at most {wire.MAX_MODEL_TERMS} terms, got {len(terms)}")

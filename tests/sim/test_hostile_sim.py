@@ -1,0 +1,16 @@
+"""Valid-looking but hostile input: what the haptic safety layer changes in lock-step runs (issue 13, item 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.app import scenario as scenario_mod
+
+
+def test_item3_the_paper_runs_unchanged_the_layer_never_engages_in_full_mode(tmp_path):
+    from common.app.lockstep import run
+
+    r = run(scenario_mod.load("paper", {"duration_s": 40.0}))
+    h = r.stats["haptic"]
+    assert h["clamped"] == 0 and h["rate_limited"] == 0 and h["nonfinite"] == 0
+    assert np.array_equal(r.master["f_reflected"], r.master["f_device"])
