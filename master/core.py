@@ -201,14 +201,13 @@ class MasterController:
             # after the state), or the number is hostile; the state is used, its answer is not (and trims nothing)
             self.link.foreign_answers += 1
             k = -1
-        if why is None:
-            if k >= 0:
-                # the answered command may move on by a bounded step only: a hostile one answering the newest command
-                # would empty the table of commands sent (t_sent pops what is older) for a whole round trip
-                why = self._answer_guard.check(t_s, k)
-        if why is None and k >= 0:
-            ts = self._peek_sent(k)  # not t_sent(): looking must not pop the table for a message still refused
-            if ts is not None and ts + float(msg["cmd_age_s"]) > t_s + semantic.CLOCK_SLACK_S:
+        ts = self._peek_sent(k) if k >= 0 else None  # not t_sent(): looking must not trim the table yet
+        if why is None and ts is not None:
+            # the answered command may move on by a bounded step only: a hostile one answering the newest command
+            # would empty the table of commands sent (t_sent pops what is older) for a whole round trip. Answers
+            # the table no longer holds trim nothing and are counted as unanswerable below.
+            why = self._answer_guard.check(t_s, k)
+            if why is None and ts + float(msg["cmd_age_s"]) > t_s + semantic.CLOCK_SLACK_S:
                 # the slave cannot have applied command k longer ago than it was sent: the answer would lie in the
                 # master's future and empty the model's history (eq. 1 lookups)
                 why = (semantic.IMPLAUSIBLE, f"state.cmd_age_s={float(msg['cmd_age_s'])!r} puts the answer to "
@@ -218,7 +217,7 @@ class MasterController:
             self._refuse("state", *why)
             return
         self._state_seq_guard.accept(t_s, seq)
-        if k >= 0:
+        if ts is not None:
             self._answer_guard.accept(t_s, k)
         if self.slave_link == "unknown":
             self.slave_link = "up"
