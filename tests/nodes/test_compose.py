@@ -351,12 +351,12 @@ def _sample(run, what: str) -> dict:
 @pytest.fixture(scope="module")
 def demo_reference(tmp_path_factory):
     """`teleop demo` on the scenario the containers run, and `teleop sim` on it."""
-    from common import scenario as scenario_mod
-    from common.sim_cli import simulate
+    from common.app import scenario as scenario_mod
+    from common.app.sim_cmd import simulate
 
     def run():
         out = tmp_path_factory.mktemp("demo")
-        p = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--delay", f"{RUN_DELAY_S:g}", "--duration",
+        p = subprocess.run([sys.executable, "-m", "common.app.cli", "demo", "--delay", f"{RUN_DELAY_S:g}", "--duration",
                             f"{RUN_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--frames", "0",
                             "--no-console"], cwd=ROOT, capture_output=True, text=True, timeout=180)
         assert p.returncode == 0, p.stdout + p.stderr
@@ -385,7 +385,7 @@ def _compose_run(engine, compose_file: str, out: Path, extra_env: dict | None = 
     log = up.stdout + up.stderr
     assert up.returncode == 0, log[-4000:]
     print(f"\n{compose_file}: compose up {time.monotonic() - t0:.1f} s")
-    r = subprocess.run([sys.executable, "-m", "common.cli", "demo", "--report-only", "--out", str(out), "--no-plots"],
+    r = subprocess.run([sys.executable, "-m", "common.app.cli", "demo", "--report-only", "--out", str(out), "--no-plots"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
     return json.loads((out / "metrics.json").read_text()), log
@@ -416,7 +416,7 @@ def test_compose_runs_slave_netem_and_master_in_three_containers_and_the_report_
 @pytest.mark.network
 def test_compose_over_mutual_tls_with_access_control_agrees_with_teleop_demo(engine, image, demo_reference, tmp_path):
     certs = tmp_path / "certs"
-    r = subprocess.run([sys.executable, "-m", "common.cli", "certs", str(certs), "--robot", "r1", "--slave-host",
+    r = subprocess.run([sys.executable, "-m", "common.app.cli", "certs", str(certs), "--robot", "r1", "--slave-host",
                         "slave", "--hosts", "netem", "--certs-path", "/certs"], cwd=ROOT, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
