@@ -28,6 +28,8 @@ from typing import Any, Callable, NamedTuple
 
 import msgpack
 
+from common.control import LIMIT_FORCE, LIMIT_POSITION, LIMIT_VELOCITY
+
 __all__ = [
     "SCHEMA_VERSION",
     "KINDS",
@@ -45,7 +47,7 @@ __all__ = [
     "WATCHDOG_STATES",
     "LIMIT_POSITION",
     "LIMIT_VELOCITY",
-    "LIMIT_TORQUE",
+    "LIMIT_FORCE",
     "WireError",
     "encode",
     "decode",
@@ -191,9 +193,8 @@ KINDS = tuple(MAX_PAYLOAD_BYTES)
 _MAX_CONTAINER_LEN = 256
 
 WATCHDOG_STATES = ("idle", "ok", "hold")
-LIMIT_POSITION = 1  # state.limits bit: position clamped
-LIMIT_VELOCITY = 2  # velocity clamped
-LIMIT_TORQUE = 4  # torque saturated
+# state.limits bits: the servo law's own (common.control, one definition): 1 position clamped, 2 velocity clamped,
+# 4 motor force (torque) saturated
 
 _FMAX = 1.7976931348623157e308  # lo <= x <= hi with |lo|,|hi| <= _FMAX also rejects nan and inf
 

@@ -18,6 +18,7 @@ JSON-able result (the CLI's ``--json`` fields that the console shows).
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import threading
 import time
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from common import diagnosis as D
 from common.diagnosis.summary import result_json
+from common.shell import effects
 from common.shell import runtime as rt
 
 __all__ = ["LiveDiagnosis", "diagnose_arrays"]
@@ -67,8 +69,9 @@ def _diagnose_job(job) -> dict:
         return {"error": f"{type(e).__name__}: {e}", "samples": len(t), "model": list(specs)}
 
 
-def _child(conn) -> None:  # pragma: no cover - runs in the child process
+def _child(conn, effects_files=()) -> None:  # pragma: no cover - runs in the child process
     rt.child_setup(10)
+    effects.load_effects_files(effects_files)  # the same user terms as the master (checked there at start-up)
     rt.serve_child(conn, _diagnose_job)
 
 
@@ -76,7 +79,8 @@ class LiveDiagnosis:
     """Every ``every_s`` s: ``get_data()`` -> diagnosis in a child process -> ``on_result(dict)``."""
 
     def __init__(self, get_data, on_result, *, every_s: float = 5.0, min_samples: int = 200, log=None,
-                 timeout_s: float = 60.0):
+                 timeout_s: float = 60.0, effects_files=()):
+        self.effects_files = tuple(str(f) for f in effects_files)
         self.get_data = get_data
         self.on_result = on_result
         self.every_s = float(every_s)
@@ -102,11 +106,9 @@ class LiveDiagnosis:
     def _ensure_child(self):
         if self._proc is not None and self._proc.is_alive():
             return
-        import multiprocessing as mp
-
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_child, args=(child,), name="diagnosis", daemon=True)
+        self._proc = ctx.Process(target=_child, args=(child, self.effects_files), name="diagnosis", daemon=True)
         self._proc.start()
         child.close()
         self._conn = parent

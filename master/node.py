@@ -86,6 +86,7 @@ class MasterOptions:
     record_dir: Path | None = None          # with ``rec``: the npz, stats and frames go here at exit
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
+    effects_files: tuple = ()               # user effect files, loaded by the live-diagnosis child as here
 
 
 def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOptions, *, rec=None,
@@ -169,7 +170,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
             if opts.diagnose_every_s > 0:
                 diag = stack.enter_context(LiveDiagnosis(
                     console.diagnosis_data, console.on_diagnosis, every_s=opts.diagnose_every_s,
-                    log=lambda line: rt.log(f"master {robot}: {line}")).start())
+                    log=lambda line: rt.log(f"master {robot}: {line}"), effects_files=opts.effects_files).start())
         pub_cmd = publisher(session, k_cmd, channel="cmd")
         pub_model = publisher(session, k_model, channel="model")
         rt.log(f"master {robot}: running, scenario {opts.scenario}, correction {opts.correction}, commands "

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from common import diagnosis as D, terms as T
+from common.shell import effects
 
 try:  # the teleop CLI's error type (one line, exit status 2)
     from common.app.cli import UserError
@@ -60,8 +61,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="refit with this effect added and show the error before and after, per phase "
                         "(repeatable, applied in order); hunt_crossley fits n unless given, force_delay fits d, "
                         "contact_position fits one rest position for all contacts")
-    p.add_argument("--effects-file", metavar="FILE", action="append", default=[],
-                   help="Python file registering user terms with common.terms.register (repeatable)")
+    p.add_argument("--effects-file", metavar="FILE", action="append", default=[], help=effects.HELP)
     p.add_argument("--library", metavar="NAMES", default=None,
                    help="comma-separated candidate effects to try (default: every registered term, force_delay "
                         "and contact_position)")
@@ -248,16 +248,10 @@ def _progress_printer(enabled: bool):
 
 
 def load_effects_files(files) -> None:
-    for f in files:
-        path = Path(f)
-        if not path.is_file():
-            raise UserError(f"{f}: effects file not found")
-        try:
-            runpy.run_path(str(path), run_name="teleop_effects")
-        except UserError:
-            raise
-        except Exception as e:
-            raise UserError(f"{f}: effects file failed: {type(e).__name__}: {e}".splitlines()[0]) from None
+    try:
+        effects.load_effects_files(files)
+    except effects.EffectsFileError as e:
+        raise UserError(str(e)) from None
 
 
 def _check_specs(specs, what):

@@ -17,6 +17,7 @@ from common import wire
 from common.app import build, scenario
 from common.app.scenario import ScenarioError
 from common.app.zenoh_flags import add_zenoh_arguments, config_from_args
+from common.shell import effects
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import make_config
@@ -52,6 +53,7 @@ def add_common_node_arguments(p, *, role: str) -> None:
     p.add_argument("--stats", metavar="FILE", help="write a JSON summary (loop lateness, counters) to FILE at exit")
     p.add_argument("--status-every", type=float, default=1.0, metavar="S",
                    help="status line to stderr every S seconds (0: none; default 1)")
+    p.add_argument("--effects-file", metavar="FILE", action="append", default=[], help=effects.HELP)
     p.add_argument("--spin-us", type=float, default=250.0, metavar="US",
                    help="busy-wait the last US microseconds before each deadline (default 250; 0: sleep only)")
 
@@ -131,7 +133,18 @@ def _slave_overrides(args) -> dict:
 
 
 
+def _load_effects(role: str, args) -> bool:
+    try:
+        effects.load_effects_files(args.effects_file)
+        return True
+    except effects.EffectsFileError as e:
+        print(f"teleop {role}: error: {e}", file=sys.stderr)
+        return False
+
+
 def slave_run(args) -> int:
+    if not _load_effects("slave", args):
+        return 2
     loaded = scenario.load_for_node("slave", args.robot, args.scenario, _slave_overrides(args))
     if loaded is None:
         return 2
@@ -222,6 +235,8 @@ def _master_overrides(args) -> dict:
 
 
 def master_run(args) -> int:
+    if not _load_effects("master", args):
+        return 2
     loaded = scenario.load_for_node("master", args.robot, args.scenario, _master_overrides(args))
     if loaded is None:
         return 2
@@ -248,7 +263,7 @@ def master_run(args) -> int:
         wait_for_vision_s=args.wait_for_vision, console_port=args.console, console_bind=args.console_bind,
         diagnose_every_s=args.diagnose_every, diagnose_window_s=args.diagnose_window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, record_dir=record_dir,
-        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args))
+        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args), effects_files=tuple(args.effects_file))
     return master_node.serve(master, operator, conf, opts, rec=rec, model_msg=model_msg)
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from common import metrics as metrics_mod
 from common.app import run_report as report, scenario as scenario_mod
+from common.shell import effects
 from master.virtual_model import CORRECTIONS
 
 
@@ -24,6 +25,7 @@ def add_arguments(p) -> None:
     p.add_argument("--hidden", action="append", metavar="EFFECT", help="hide an effect in the environment "
                    "(coulomb, hunt_crossley, cubic_stiffness, quadratic_damping); repeatable")
     p.add_argument("--seed", type=int)
+    p.add_argument("--effects-file", metavar="FILE", action="append", default=[], help=effects.HELP)
     p.add_argument("--add-effect", action="append", metavar="EFFECT",
                    help="live diagnosis path: the master adds this term to the running model at --add-at; repeatable")
     p.add_argument("--add-at", type=float, metavar="S", help="master time of the model change (default: half the run)")
@@ -130,13 +132,14 @@ def _write_frames(out: Path, frames) -> list[str]:
 
 def run(args) -> int:
     try:
+        effects.load_effects_files(args.effects_file)
         ov = overrides_from(args)
         if args.add_effect and args.add_at is None:
             ov["model_change.at_s"] = 0.5 * scenario_mod.load(args.scenario, {k: v for k, v in ov.items() if not k.startswith("model_change")}).duration_s
         sc = scenario_mod.load(args.scenario, ov)
         if sc.camera.enabled and sc.operator.start_s < sc.link.delay_s + 2.0:
             sc = scenario_mod.load(args.scenario, {**ov, "operator.start_s": sc.link.delay_s + 2.0})
-    except scenario_mod.ScenarioError as e:
+    except (scenario_mod.ScenarioError, effects.EffectsFileError) as e:
         print(f"teleop sim: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path("runs") / f"sim-{sc.name}-{sc.correction}"

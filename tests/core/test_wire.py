@@ -29,7 +29,7 @@ VALID = {
         in_contact=True,
         contact_position_m=0.0105,
         watchdog="ok",
-        limits=wire.LIMIT_TORQUE,
+        limits=wire.LIMIT_FORCE,
     ),
     "params": dict(
         seq=3,
