@@ -70,23 +70,24 @@ class DrivenOperator:
     (``hand_k_N_m``, ``hand_b_Ns_m``) on the same handle mass, pulling toward
     the position the page set (its motion limited to ``max_speed_m_s``); the
     reflected force pushes back. The page must refresh its command at least
-    every ``timeout_s`` (it sends one every 0.2 s while in control): when it
+    every ``timeout_s`` of loop time (it sends one every 0.2 s while in control): when it
     stops, the script takes over again and retreats home.
-    ``set_target`` is called from an HTTP thread (two attribute stores).
+    ``set_target`` is called from an HTTP thread (attribute stores only); the loop's
+    next :meth:`step` stamps the request with the loop's time, so this class reads no clock.
     """
 
-    def __init__(self, sim, *, max_speed_m_s: float = 0.1, timeout_s: float = 2.0, clock=time.monotonic,
-                 min_m: float = -0.02):
+    def __init__(self, sim, *, max_speed_m_s: float = 0.1, timeout_s: float = 2.0, min_m: float = -0.02):
         self.sim = sim
         self.p = sim.p
         self.dt = sim.dt
         self.max_speed_m_s = float(max_speed_m_s)
         self.timeout_s = float(timeout_s)
-        self._clock = clock
         self.min_m = float(min_m)
         self.max_m = float(sim.p.max_reach_m)
         self.target_m = float(sim.p.home_m)
-        self._stamp = -math.inf   # clock time of the page's last command while active
+        self._stamp = -math.inf   # loop time of the page's last command
+        self._fresh = False       # a command arrived since the last step (set by the HTTP thread)
+        self._t_prev: float | None = None
         self._active_req = False
         self.active = False
         self.takeovers = 0
@@ -95,7 +96,7 @@ class DrivenOperator:
         if x_m is not None and math.isfinite(x_m):
             self.target_m = min(self.max_m, max(self.min_m, float(x_m)))
         self._active_req = bool(active)
-        self._stamp = self._clock()
+        self._fresh = True
 
     @property
     def mode(self) -> str:
@@ -115,7 +116,11 @@ class DrivenOperator:
 
     def step(self, t_s: float, felt_N: float) -> tuple[float, float]:
         s = self.sim
-        want = self._active_req and (self._clock() - self._stamp) <= self.timeout_s
+        if self._fresh:  # it arrived after the previous step: stamped with that step's time
+            self._fresh = False
+            self._stamp = t_s if self._t_prev is None else self._t_prev
+        self._t_prev = t_s
+        want = self._active_req and (t_s - self._stamp) <= self.timeout_s
         if want != self.active:
             self.active = want
             if want:

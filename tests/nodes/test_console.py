@@ -41,7 +41,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
 
 class _Clock:
     def __init__(self):
-        self.t = 1000.0
+        self.t = 0.0
 
     def __call__(self):
         return self.t
@@ -55,18 +55,18 @@ def console_on_a_core():
 
     sc = scenario_mod.load("quick", {})
     master, sim_op = build.master_from(sc)
-    clock = _Clock()
-    op = DrivenOperator(sim_op, clock=clock)
+    clock = _Clock()  # the loop's time: the console's operator reads no clock of its own
+    op = DrivenOperator(sim_op)
     con = Console(0, master=master, operator=op, info={"robot": "t", "terms_available": ["coulomb"]}).start()
-    state = {"t": 0.0, "f": 0.0}
+    state = {"f": 0.0}
 
     def run(n):
         for _ in range(n):
-            t = state["t"]
+            t = clock.t
             x, v = op.step(t, state["f"])
             state["f"], _cmd = master.step(t, x, v)
             con.on_tick(t, x, state["f"])
-            state["t"] = t + sc.dt_s
+            clock.t = t + sc.dt_s
         return x
 
     try:
