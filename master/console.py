@@ -130,15 +130,11 @@ class DrivenOperator:
                 s._set_phase("release", t_s)
         if not want:
             return s.step(t_s, felt_N)
-        p, dt = self.p, self.dt
+        dt = self.dt
         step = max(-self.max_speed_m_s * dt, min(self.max_speed_m_s * dt, self.target_m - s.x_i))
         s.x_i += step
         s.v_i = step / dt
-        f_hand = p.hand_k_N_m * (s.x_i - s.x) + p.hand_b_Ns_m * (s.v_i - s.v)
-        a = (f_hand - felt_N) / p.handle_mass_kg
-        s.v += a * dt
-        s.x += s.v * dt
-        return s.x, s.v
+        return s.move_handle(felt_N)
 
 
 # ---------------------------------------------------------------------------------------------

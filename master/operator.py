@@ -113,7 +113,12 @@ class SimulatedOperator:
         if x_i > p.max_reach_m:
             x_i, v_i = p.max_reach_m, 0.0
         self.x_i, self.v_i = x_i, v_i
-        # handle dynamics: hand impedance toward the intention, reflected force back
+        return self.move_handle(felt_N)
+
+    def move_handle(self, felt_N: float) -> tuple[float, float]:
+        """One period of the handle: the hand's impedance pulls toward the intention (x_i, v_i), the
+        reflected force pushes back; returns the handle's (x, ẋ). Also what a page-driven hand moves."""
+        p, dt = self.p, self.dt
         f_hand = p.hand_k_N_m * (self.x_i - self.x) + p.hand_b_Ns_m * (self.v_i - self.v)
         a = (f_hand - felt_N) / p.handle_mass_kg
         self.v += a * dt
