@@ -71,6 +71,8 @@ def add_arguments(p) -> None:
     p.add_argument("--no-console", action="store_true", help="no operator console")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    from slave.backends import add_hardware_arguments
+    add_hardware_arguments(p)
     p.add_argument("--report-only", action="store_true",
                    help="start nothing: write the report from the recording already in OUT/recording (e.g. a "
                         "docker compose run); the delay is read from netem's stats there")
@@ -177,7 +179,8 @@ def console_port(want: int, bind: str = "127.0.0.1") -> int:
 def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, robot: str = "r1",
                 correction: str | None = None, seed: int | None = None, ports: tuple[int, int] | None = None,
                 netem_set: list[str] = (), state_rate: float | None = None, progress=None, frames_hz: float = 0.0,
-                console: int | None = None, console_bind: str | None = None, on_master_up=None) -> dict:
+                console: int | None = None, console_bind: str | None = None, on_master_up=None,
+                slave_args: list[str] = ()) -> dict:
     """Run slave, netem and master until the master ends; returns {role: returncode}.
 
     ``frames_hz`` > 0: the slave publishes camera frames and the master holds
@@ -201,7 +204,8 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
     try:
         nodes["slave"] = Node("slave", common + sc_args + ["--listen", ep_a, "--record", str(rec), "--duration", backstop]
                               + (["--state-rate", f"{state_rate:g}"] if state_rate else [])
-                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []), logs / "slave.log")
+                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []) + list(slave_args),
+                              logs / "slave.log")
         if not nodes["slave"].wait_for_line("running", 30):
             raise RuntimeError(f"the slave did not start; see {logs / 'slave.log'}")
         netem_args = ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
@@ -463,7 +467,7 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
-                            on_master_up=master_up)
+                            on_master_up=master_up, slave_args=_hardware_args(args))
     except RuntimeError as e:
         print(f"\nteleop demo: error: {e}", file=sys.stderr)
         return 1
@@ -501,3 +505,13 @@ def run(args) -> int:
               f"{_px(ov.get('before'))} before correction, {_px(ov.get('after'))} after")
     print(f"  report: {out / 'index.html'}  (metrics.json, recording/*.mcap, logs/)")
     return 0
+
+
+def _hardware_args(args) -> list[str]:
+    """The slave node's --hardware/--scene/--mapping, passed through from the demo's."""
+    out: list[str] = []
+    for flag in ("hardware", "scene", "mapping"):
+        v = getattr(args, flag, None)
+        if v:
+            out += [f"--{flag}", str(v)]
+    return out

@@ -95,6 +95,15 @@ class SlaveSection:
 
 
 @dataclass
+class HardwareSection:
+    """The slave's hardware back-end (slave/backends.py): ``simulated`` or ``mujoco``."""
+
+    backend: str = "simulated"
+    scene: str = ""      # mujoco: the MJCF file ("" = the shipped rig, slave/scenes/rig.xml)
+    mapping: str = ""    # mujoco: the TOML mapping of its parts ("" = the shipped rig's, or rig.toml's names)
+
+
+@dataclass
 class Scenario:
     name: str = "paper"
     description: str = ""
@@ -111,6 +120,7 @@ class Scenario:
     contact: ContactParams = field(default_factory=ContactParams)
     sals: SalsParams = field(default_factory=SalsParams)
     slave: SlaveSection = field(default_factory=SlaveSection)
+    hardware: HardwareSection = field(default_factory=HardwareSection)
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
@@ -182,6 +192,13 @@ class Scenario:
             bad("camera.fps", f"must be in (0, 120], got {self.camera.fps}")
         if not (1 <= self.camera.quality <= 100) or self.camera.record_every < 1:
             bad("camera", "quality must be 1..100 and record_every >= 1")
+        if self.hardware.backend not in ("simulated", "mujoco"):
+            bad("hardware.backend", f"must be simulated or mujoco, got {self.hardware.backend!r}")
+        if self.hardware.backend == "mujoco":
+            for k in ("scene", "mapping"):
+                v = getattr(self.hardware, k)
+                if v and not Path(v).is_file():
+                    bad(f"hardware.{k}", f"is not a file: {v!r}")
         if self.slave.watchdog_s <= 0:
             bad("slave.watchdog_s", f"must be > 0, got {self.slave.watchdog_s}")
         for sect, obj in (("arm", self.arm), ("servo", self.servo), ("sensors", self.sensors),

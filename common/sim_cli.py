@@ -35,6 +35,8 @@ def add_arguments(p) -> None:
                         "(the operator waits one delay for the first frames, as the paper sets the model up from the camera first)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true")
+    from slave.backends import add_hardware_arguments
+    add_hardware_arguments(p)
 
 
 def overrides_from(args) -> dict:
@@ -51,6 +53,8 @@ def overrides_from(args) -> dict:
         o["seed"] = args.seed
     if getattr(args, "camera", False):
         o["camera.enabled"] = True
+    from slave.backends import hardware_overrides
+    o.update(hardware_overrides(args))
     if args.add_effect:
         o["model_change.add_effects"] = list(args.add_effect)
         if args.add_at is not None:
@@ -149,7 +153,12 @@ def run(args) -> int:
             last[0] = now
             print(f"\r  simulated {t:6.1f} / {total:.0f} s", end="", file=sys.stderr, flush=True)
 
-    m = simulate(sc, out, eq1_sign=+1.0 if args.eq1_as_printed else -1.0, plots=not args.no_plots, progress=progress)
+    from slave.backends import BackendError
+    try:
+        m = simulate(sc, out, eq1_sign=+1.0 if args.eq1_as_printed else -1.0, plots=not args.no_plots, progress=progress)
+    except (BackendError, ValueError) as e:  # the back-end cannot be built (no mujoco, a bad scene or mapping)
+        print(f"\rteleop sim: error: {e}", file=sys.stderr)
+        return 2
     if not args.quiet:
         print("\r", end="", file=sys.stderr)
         print(f"scenario {sc.name}: correction {sc.correction}, delay {sc.link.delay_s:g} s one way, "

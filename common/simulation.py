@@ -20,7 +20,7 @@ from master.operator import SimulatedOperator
 from master.virtual_model import Beliefs
 from netem.shaper import ChannelShaper, ShapeConfig
 from slave.servo import SlaveController, SlaveParams
-from slave.simulated import SimulatedHardware
+from slave.backends import hardware_from
 
 from . import wire
 from .physics import ArmParams
@@ -59,17 +59,16 @@ class SimResult:
 
 
 def build(sc: Scenario):
-    """Create the cores and the simulated hardware for a scenario."""
+    """Create the cores and the hardware back-end the scenario names (simulated by default) for a scenario."""
     dt = sc.dt_s
-    env_model, env_theta = sc.true_environment()
-    hw = SimulatedHardware(sc.arm, sc.sensors, env_model, env_theta, sc.environment.rest_position_m,
-                           seed=sc.seed, x0_m=sc.operator.home_m)
+    hw = hardware_from(sc)
+    arm = getattr(hw, "arm_design", sc.arm)  # a scene file's arm (MuJoCo) is the design the master knows
     slave = SlaveController(SlaveParams(servo=sc.servo, contact=sc.contact, sals=sc.sals, watchdog_s=sc.slave.watchdog_s,
                                         force_range_N=sc.sensors.force_range_N), dt)
     ap_model, ap_theta = sc.apriori_environment()
     # the master knows the arm's design values but not its unmodelled load
-    arm_belief = ArmParams(mass_kg=sc.arm.mass_kg, damping_Ns_m=sc.arm.damping_Ns_m, load_N=sc.apriori.arm_load_N,
-                           force_limit_N=sc.arm.force_limit_N)
+    arm_belief = ArmParams(mass_kg=arm.mass_kg, damping_Ns_m=arm.damping_Ns_m, load_N=sc.apriori.arm_load_N,
+                           force_limit_N=arm.force_limit_N)
     beliefs = Beliefs(arm=arm_belief, servo=sc.servo, model=ap_model, theta=ap_theta,
                       rest_position_m=sc.apriori.rest_position_m)
     master = MasterController(beliefs, dt, correction=sc.correction, cmd_rate_hz=sc.link.cmd_rate_hz,

@@ -61,6 +61,8 @@ def add_arguments(p) -> None:
                    help="publish camera frames of the simulated side-view camera at HZ on teleop/<robot>/frame "
                         "(0: off, the default); rendered and encoded in a child process, recorded (with --record) "
                         "to DIR/slave_camera.mcap")
+    from slave.backends import add_hardware_arguments
+    add_hardware_arguments(p)
 
 
 def _overrides(args) -> dict:
@@ -73,6 +75,8 @@ def _overrides(args) -> dict:
         o["link.state_rate_hz"] = float(args.state_rate)
     if args.watchdog is not None:
         o["slave.watchdog_s"] = float(args.watchdog)
+    from slave.backends import hardware_overrides
+    o.update(hardware_overrides(args))
     return o
 
 
@@ -171,8 +175,8 @@ def run(args) -> int:
     import zenoh
 
     from common.simulation import build
+    from slave.backends import BackendError
     from slave.hal import Lifecycle
-    from slave.simulated import SimulatedHardware  # the default back-end
 
     loaded = scenario_mod.load_for_node("slave", args.robot, args.scenario, _overrides(args))
     if loaded is None:
@@ -182,7 +186,11 @@ def run(args) -> int:
         print("teleop slave: error: --state-rate must be at most 1000 Hz", file=sys.stderr)
         return 2
     dt = sc.dt_s
-    hw, slave, _master, _op = build(sc)
+    try:
+        hw, slave, _master, _op = build(sc)
+    except (BackendError, ValueError) as e:  # the back-end cannot be built (no mujoco, a bad scene or mapping)
+        print(f"teleop slave: error: {e}", file=sys.stderr)
+        return 2
     if args.stale_after is not None:
         if not args.stale_after > 0:
             print("teleop slave: error: --stale-after must be > 0", file=sys.stderr)
@@ -190,7 +198,7 @@ def run(args) -> int:
         slave.p.stale_after_s = float(args.stale_after)
     stop = rt.StopFlag().install()
     # simulated hardware lives in tick time: late periods are caught up, not skipped (see common.rt)
-    loop = rt.PeriodicLoop(dt, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=isinstance(hw, SimulatedHardware))
+    loop = rt.PeriodicLoop(dt, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=getattr(hw, "tick_time", False))
     clock = loop.now
     conf = config_from_args(args, default_listen=[DEFAULT_LISTEN])
     rec = rt.open_recorder(args, "slave", metadata={"robot": robot, "scenario": sc.name, "seed": str(sc.seed)})
