@@ -1,0 +1,138 @@
+"""The remote site in MuJoCo (slave/mujoco_hw.py): the same HAL, the same loop, data nobody here wrote.
+
+Skips with one line when the ``mujoco`` extra is missing (``pip install -e '.[mujoco]'``).
+
+"Effective stiffness": MuJoCo's contact is soft (solref/solimp), so the tool's penetration into the block is
+a spring in series with the block's joint spring. What the slave's encoder and force sensor see, and what SALS
+can identify, is the series stiffness ``k_eff = F / (x_arm - x_rest)`` under a static press ``F``; the tests
+measure it with the arm pushing at constant force (``static_press``) and compare SALS with that measurement.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+mujoco = pytest.importorskip("mujoco", reason="mujoco not installed (pip install -e '.[mujoco]')")
+
+from common import scenario as scenario_mod  # noqa: E402
+from common.physics import ArmParams  # noqa: E402
+from slave.backends import BackendError, hardware_from  # noqa: E402
+from slave.hal import HardwareStateError, Lifecycle  # noqa: E402
+from slave.mujoco_hw import MujocoHardware, SceneError  # noqa: E402
+from slave.simulated import SensorParams  # noqa: E402
+
+SCENES = Path(__file__).parent / "scenes"
+USER_XML, USER_MAP = str(SCENES / "user_bench.xml"), str(SCENES / "user_bench.toml")
+
+
+def static_press(scene=None, mapping=None, forces=(3.0, 6.0, 9.0), settle_s=4.0) -> list[tuple[float, float, float]]:
+    """(F, k_eff from the encoder, k of the block's joint alone) after the arm pushed with F for settle_s."""
+    hw = MujocoHardware(ArmParams(load_N=0.0), SensorParams(force_noise_N=0.0, force_bias_N=0.0), scene, mapping)
+    hw.configure()
+    hw.activate()
+    out, t = [], 0.0
+    for f in forces:
+        for _ in range(int(settle_s / 1e-3)):
+            t += 1e-3
+            r = hw.read(t)
+            hw.write(t, f)
+        x_rest = hw.rest_position_m
+        out.append((f, f / (r.position_m - x_rest), f / (hw.physics.x_b - x_rest)))
+    return out
+
+
+def test_static_press_gives_the_series_stiffness_of_contact_and_block_spring():
+    press = static_press()
+    k_block = MujocoHardware(ArmParams(), SensorParams()).truth()["stiffness"]
+    for f, k_eff, k_joint in press:
+        assert abs(k_joint - k_block) / k_block < 0.01        # the block's spring is the MJCF's 500 N/m
+        assert k_eff < k_joint                                  # the contact's compliance is in series ...
+        assert abs(k_eff - k_block) / k_block < 0.02            # ... and small at this solref (measured 499.4)
+
+
+def test_lifecycle_watchdog_and_brake_as_the_simulated_backend():
+    hw = MujocoHardware(ArmParams(load_N=0.0), SensorParams())
+    with pytest.raises(HardwareStateError):
+        hw.write(0.0, 1.0)
+    hw.configure()
+    hw.activate()
+    t = 0.0
+    for _ in range(200):  # 0.2 s at -10 N: the arm moves away from the block, freely
+        t += 1e-3
+        hw.read(t)
+        hw.write(t, -10.0)
+    v_before = hw.physics.v_a
+    assert v_before < -1.0
+    for _ in range(300):  # the servo stalls: the drive's watchdog trips and the brake stops the arm
+        t += 1e-3
+        hw.read(t)
+    assert hw.braked and hw.drive_trips == 1
+    assert abs(hw.physics.v_a) < 0.01
+    with pytest.raises(ValueError):
+        hw.write(t, float("nan"))
+    hw.close()
+    assert hw.state is Lifecycle.FINALIZED
+
+
+def test_a_bad_mapping_is_refused_with_one_line_naming_the_part(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('arm_joint = "no_such_joint"\n')
+    with pytest.raises(SceneError, match="arm_joint 'no_such_joint'"):
+        MujocoHardware(ArmParams(), SensorParams(), None, str(bad))
+    bad.write_text('arm_jont = "arm_x"\n')
+    with pytest.raises(SceneError, match="unknown key 'arm_jont'"):
+        MujocoHardware(ArmParams(), SensorParams(), None, str(bad))
+    with pytest.raises(scenario_mod.ScenarioError, match="hardware.backend"):
+        scenario_mod.load("quick", {"hardware.backend": "gazebo"})
+    with pytest.raises(scenario_mod.ScenarioError, match="hardware.scene"):
+        scenario_mod.load("quick", {"hardware.backend": "mujoco", "hardware.scene": str(tmp_path / "none.xml")})
+
+
+def test_backend_is_chosen_by_name_from_the_scenario():
+    sim = hardware_from(scenario_mod.load("quick"))
+    mj = hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"}))
+    assert type(sim).__name__ == "SimulatedHardware" and isinstance(mj, MujocoHardware)
+    assert mj.truth() == {"mass": 0.4, "damping": 5.0, "stiffness": 500.0}
+
+
+def _sim(overrides):
+    from common.sim_cli import simulate
+
+    sc = scenario_mod.load("quick", {"duration_s": 30.0, **overrides})
+    return simulate(sc, None, plots=False)
+
+
+def test_teleop_over_mujoco_reflects_force_within_5_percent_and_sals_finds_the_effective_stiffness():
+    m = _sim({"hardware.backend": "mujoco"})
+    assert m["force_rms_error_N"] <= 0.05 * m["force_peak_N"]
+    k_eff = sum(k for _f, k, _j in static_press()) / 3
+    assert abs(m["params"]["stiffness"] - k_eff) / k_eff < 0.05
+    assert m["truth"]["stiffness"] == 500.0
+
+
+def test_a_users_own_mjcf_runs_through_its_mapping_without_code_changes():
+    hw = MujocoHardware(ArmParams(), SensorParams(), USER_XML, USER_MAP)
+    assert hw.truth() == pytest.approx({"mass": 0.7, "damping": 8.0, "stiffness": 800.0})
+    assert hw.rest_position_m == pytest.approx(0.065) and hw.arm_design.mass_kg == pytest.approx(1.6)
+    m = _sim({"hardware.backend": "mujoco", "hardware.scene": USER_XML, "hardware.mapping": USER_MAP})
+    k_eff = sum(k for _f, k, _j in static_press(USER_XML, USER_MAP)) / 3
+    assert abs(m["params"]["stiffness"] - k_eff) / k_eff < 0.05   # 800 N/m in the user's scene, not the rig's 500
+    assert abs(m["params"]["mass"] - 0.7) < 0.15
+    assert m["force_rms_error_N"] <= 0.05 * m["force_peak_N"]
+
+
+def test_the_mujoco_backend_missing_is_one_line(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_mujoco(name, *a, **k):
+        if name == "mujoco":
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_mujoco)
+    with pytest.raises(BackendError, match=r"pip install 'teleop-vpm\[mujoco\]'"):
+        hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"}))
