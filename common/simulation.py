@@ -96,9 +96,10 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     frame_seq = 0
     if sc.camera.enabled:
         from master.fusion import MasterVision
-        from slave.camera import SimCamera, encode_jpeg
-        cam = SimCamera(fps=sc.camera.fps, seed=sc.seed)
-        vision = MasterVision(master.vm)
+        from slave.backends import camera_from
+        from slave.camera import encode_jpeg
+        cam, target = camera_from(sc)  # the back-end's camera, and the calibration target the master knows
+        vision = MasterVision(master.vm, frame_shape=(cam.height, cam.width), target=target)
         vision.set_horizon(4 * sc.link.delay_s + 10.0)
     mcols = {c: np.zeros(n) for c in MASTER_COLUMNS}
     scols = {c: np.zeros(n) for c in SLAVE_COLUMNS}

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .vision import FrameIntake, PredictionHistory, SlaveClockMap, fuse, overlay_error
+from .vision import CalibrationTarget, FrameIntake, PredictionHistory, SlaveClockMap, fuse, overlay_error
 from .virtual_model import VirtualModel
 
 
@@ -41,6 +41,7 @@ class MasterVision:
     vm: VirtualModel
     frame_shape: tuple[int, int] = (480, 640)
     max_age_s: float = 2.0
+    target: CalibrationTarget = field(default_factory=CalibrationTarget)  # a grid target: a homography
     intake: FrameIntake = field(init=False)
     history: PredictionHistory = field(init=False)
     clock: SlaveClockMap = field(default_factory=SlaveClockMap)
@@ -49,7 +50,7 @@ class MasterVision:
     vision_updates: int = 0
 
     def __post_init__(self):
-        self.intake = FrameIntake(expected_shape=self.frame_shape, max_age_s=self.max_age_s)
+        self.intake = FrameIntake(expected_shape=self.frame_shape, max_age_s=self.max_age_s, target=self.target)
         self.history = PredictionHistory(horizon_s=max(120.0, 4 * self.max_age_s))
 
     def _block_shown_m(self) -> float:

@@ -46,6 +46,8 @@ from itertools import combinations
 import cv2
 import numpy as np
 
+from . import homography as _homography
+
 __all__ = [
     "FAULTS", "EMPTY", "NOT_JPEG", "TRUNCATED", "UNDECODABLE", "WRONG_SIZE", "TOO_LARGE", "STALE",
     "FrameError", "jpeg_dimensions", "decode_frame",
@@ -170,6 +172,9 @@ class CalibrationTarget:
     x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
     below_axis_m: float = 0.05
     radius_m: float = 0.004
+    # more rows of dots (a grid): with them the camera model is a homography (master/homography.py), which
+    # a perspective image needs; the three dots on one line give the flat model only
+    rows_below_axis_m: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -215,14 +220,23 @@ class Calibration:
     angle_rad: float
     residual_px: float = 0.0
     marker_px: tuple = ()
+    H: tuple | None = None  # plane (x, y, 1) -> image: a perspective camera (master/homography.py); None: flat
 
     def to_px(self, x_m: float, y_m: float = 0.0) -> tuple[float, float]:
         """Axis position x_m (and height y_m) -> image (column, row) in px."""
+        if self.H is not None:
+            u, v = _homography.apply(np.array(self.H), [(x_m, y_m)])[0]
+            return float(u), float(v)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         return self.x0_px + k * (x_m * c + y_m * s), self.row_px + k * (x_m * s - y_m * c)
 
     def to_m(self, u_px: float, v_px: float | None = None) -> float:
         """Image column (and row) -> axis position, m. Without a row the point is taken on the axis."""
+        if self.H is not None:
+            H = np.array(self.H)
+            if v_px is None:
+                return _homography.axis_x_at_column(H, u_px)
+            return _homography.to_plane(np.linalg.inv(H), u_px, v_px)[0]
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         if v_px is None:
             return (u_px - self.x0_px) / (k * c)
@@ -230,6 +244,8 @@ class Calibration:
 
     def world_to_px(self, xy_m) -> np.ndarray:
         """(N, 2) world points (x, y) m -> (N, 2) image points px."""
+        if self.H is not None:
+            return _homography.apply(np.array(self.H), xy_m)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         A = np.array([[k * c, k * s], [k * s, -k * c]])
         return np.asarray(xy_m, dtype=np.float64) @ A.T + (self.x0_px, self.row_px)
@@ -301,8 +317,10 @@ def calibrate(image: np.ndarray, target: CalibrationTarget = CalibrationTarget()
     ``hint`` (the last calibration) limits the search to where the target was,
     which is several times cheaper; without it, or if it fails, the whole
     image is searched. The dots' order along the axis is taken from the image
-    (the camera is not mounted upside down).
+    (the camera is not mounted upside down). A grid target (``rows_below_axis_m``) gives a homography.
     """
+    if target.rows_below_axis_m:
+        return _homography.calibrate_grid(image, target, max_residual_px=max_residual_px)
     if hint is not None:
         found = _calibrate_in(image, target, hint, max_angle_rad, max_residual_px)
         if found is not None:
@@ -445,6 +463,8 @@ def _strip(image: np.ndarray, calib: Calibration, y_lo_m: float, y_hi_m: float):
 
     Returns (strip (rows, cols, 3) float32, x of column 0 (m), first valid column, end valid column).
     """
+    if calib.H is not None:
+        return _homography.strip(image, calib, y_lo_m, y_hi_m)
     H, W = image.shape[:2]
     k = calib.px_per_m
     c, s = math.cos(calib.angle_rad), math.sin(calib.angle_rad)

@@ -25,7 +25,9 @@ def hardware_from(sc):
                                  seed=sc.seed, x0_m=sc.operator.home_m)
     if name == "mujoco":
         try:
-            import mujoco  # noqa: F401
+            from .mujoco_hw import import_mujoco
+
+            import_mujoco()
         except ImportError:
             raise BackendError("the mujoco back-end needs MuJoCo: pip install 'teleop-vpm[mujoco]'") from None
         from .mujoco_hw import MujocoHardware
@@ -53,3 +55,26 @@ def hardware_overrides(args) -> dict:
     if getattr(args, "mapping", None):
         o["hardware.mapping"] = args.mapping
     return o
+
+
+# the calibration target of the shipped MuJoCo rig (slave/scenes/rig.xml): two rows of three dots
+MUJOCO_TARGET_ROWS_M = (0.08,)
+
+
+def camera_from(sc):
+    """(camera, the calibration target the master knows) for the scenario's back-end.
+
+    The camera has ``due(t)``, ``render_image(t, x_arm, x_block, rest)``, ``width``, ``height``.
+    """
+    from master.vision import CalibrationTarget
+
+    c = sc.camera
+    if sc.hardware.backend == "mujoco":
+        from .mujoco_camera import MujocoCamera
+
+        cam = MujocoCamera(sc.hardware.scene or None, sc.hardware.mapping or None, width=c.width, height=c.height,
+                           fps=c.fps)
+        return cam, CalibrationTarget(rows_below_axis_m=MUJOCO_TARGET_ROWS_M)
+    from .camera import SimCamera
+
+    return SimCamera(width=c.width, height=c.height, fps=c.fps, seed=sc.seed), CalibrationTarget()

@@ -56,6 +56,7 @@ class CalibrationTarget:
     x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
     below_axis_m: float = 0.05
     radius_m: float = 0.004
+    rows_below_axis_m: tuple[float, ...] = ()  # more rows of dots (a grid: the master fits a homography)
 
 
 @dataclass(frozen=True)
@@ -210,12 +211,14 @@ class SimCamera:
         # calibration target: white plate with black dots, below the ground line
         t = self.target
         yc = -t.below_axis_m
+        rows = (t.below_axis_m,) + tuple(t.rows_below_axis_m)
         pad = 2.5 * t.radius_m
-        self._fill(img, self._rect(min(t.x_m) - pad, max(t.x_m) + pad, yc + pad, yc - pad), _PLATE)
+        self._fill(img, self._rect(min(t.x_m) - pad, max(t.x_m) + pad, yc + pad, -max(rows) - pad), _PLATE)
         r = int(round(t.radius_m * self.px_per_m * _ONE))
-        for x in t.x_m:
-            c = self._pts([(x, yc)])[0]
-            cv2.circle(img, (int(c[0]), int(c[1])), r, _DOT, -1, cv2.LINE_AA, _SHIFT)
+        for row in rows:
+            for x in t.x_m:
+                c = self._pts([(x, -row)])[0]
+                cv2.circle(img, (int(c[0]), int(c[1])), r, _DOT, -1, cv2.LINE_AA, _SHIFT)
         if self.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
         return img

@@ -26,6 +26,7 @@ Time is an argument; nothing here reads a clock.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -40,6 +41,15 @@ from .simulated import SensorParams
 
 MAPPING_KEYS = ("arm_joint", "actuator", "force_sensor", "tool_geom", "block_body", "block_joint", "block_geom",
                 "camera")
+
+
+def import_mujoco():
+    """``import mujoco`` with ``MUJOCO_GL=egl`` unless the environment chose: the GL platform is fixed at the
+    first import, and the camera (slave/mujoco_camera.py) needs an offscreen one (Mesa's EGL works without GPU)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    return mujoco
 
 
 class SceneError(ValueError):
@@ -131,8 +141,7 @@ class MujocoHardware(LifecycleMixin):
 
     def __init__(self, arm: ArmParams, sensors: SensorParams, scene: str | Path | None = None,
                  mapping: Mapping | str | Path | None = None, *, seed: int = 0, x0_m: float = 0.0, camera=None):
-        import mujoco
-
+        mujoco = import_mujoco()
         arm.validate()
         sensors.validate()
         if scene is None:
