@@ -25,16 +25,34 @@ def _mujoco():
     return import_mujoco()
 
 
+_PROBE = """
+import os
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco
+m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+r = mujoco.Renderer(m, 8, 8)
+r.render()
+"""
+_gl_probe: list = []
+
+
 def gl_available() -> str | None:
-    """None when an offscreen GL context works here, else one line saying why not."""
-    try:
-        mujoco = _mujoco()
-        m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
-        with mujoco.Renderer(m, 8, 8) as r:
-            r.render()
-        return None
-    except Exception as e:  # noqa: BLE001 - any failure to get a context means "no GL here"
-        return f"no offscreen GL for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {str(e).splitlines()[0]}"
+    """None when an offscreen GL context works here, else one line saying why not.
+
+    Probed once in a child process: a GL platform that is missing can abort the process that tries it.
+    """
+    if not _gl_probe:
+        import subprocess
+        import sys
+
+        try:
+            r = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60)
+            why = None if r.returncode == 0 else ((r.stderr.strip().splitlines() or ["exit %d" % r.returncode])[-1])
+        except (OSError, subprocess.TimeoutExpired) as e:
+            why = str(e)
+        _gl_probe.append(None if why is None else
+                         f"no offscreen GL for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL', 'egl')}): {why}")
+    return _gl_probe[0]
 
 
 class MujocoCamera:

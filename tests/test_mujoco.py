@@ -10,10 +10,12 @@ measure it with the arm pushing at constant force (``static_press``) and compare
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # before the first import: the camera needs offscreen GL
 mujoco = pytest.importorskip("mujoco", reason="mujoco not installed (pip install -e '.[mujoco]')")
 
 from common import scenario as scenario_mod  # noqa: E402
@@ -136,3 +138,74 @@ def test_the_mujoco_backend_missing_is_one_line(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_mujoco)
     with pytest.raises(BackendError, match=r"pip install 'teleop-vpm\[mujoco\]'"):
         hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"}))
+
+
+# ---- camera: MuJoCo's renderer, a perspective image, a homography from the grid target -------------------------
+
+def _gl_or_skip():
+    from slave.mujoco_camera import gl_available
+
+    why = gl_available()
+    if why is not None:
+        pytest.skip(why)
+
+
+POSES = ((0.0, 0.05), (0.02, 0.05), (0.035, 0.05), (0.06, 0.06), (0.075, 0.075), (-0.03, 0.05))
+
+
+def _errors_mm(cam, calib):
+    from master.vision import localise_arm_tip, localise_block
+
+    out = []
+    for xa, xb in POSES:
+        img = cam.render_image(0.0, xa, xb)
+        b, a = localise_block(img, calib), localise_arm_tip(img, calib)
+        out.append((abs(b - xb) * 1e3 if b is not None else 99.0, abs(a - xa) * 1e3 if a is not None else 99.0))
+    return out
+
+
+@pytest.mark.parametrize("size", [(320, 240), (640, 480)])
+def test_vision_localises_block_and_arm_within_1_mm_in_mujocos_perspective_image(size):
+    _gl_or_skip()
+    import numpy as np
+
+    from master.vision import CalibrationTarget, calibrate
+    from slave.backends import MUJOCO_TARGET_ROWS_M
+    from slave.mujoco_camera import MujocoCamera
+
+    cam = MujocoCamera(width=size[0], height=size[1])
+    img = cam.render_image(0.0, 0.0, 0.05)
+    assert img.shape == (size[1], size[0], 3)
+    grid = calibrate(img, CalibrationTarget(rows_below_axis_m=MUJOCO_TARGET_ROWS_M))
+    assert grid is not None and grid.residual_px < 0.5
+    H = np.array(grid.H)
+    assert abs(H[2, 0] / H[2, 2]) > 0.05  # perspective: the homography is not affine here
+    errs = _errors_mm(cam, grid)
+    assert max(max(e) for e in errs) < 1.0, errs
+    # the flat model from the first row of dots alone, on the same images, is several times worse
+    flat = calibrate(img, CalibrationTarget())
+    flat_errs = _errors_mm(cam, flat) if flat is not None else [(99.0, 99.0)]
+    assert max(max(e) for e in flat_errs) > 2 * max(max(e) for e in errs)
+
+
+def test_the_homography_also_calibrates_the_built_in_renderer_with_a_grid_target_sub_millimetre():
+    from master.vision import CalibrationTarget, calibrate, localise_arm_tip, localise_block
+    from slave.camera import CalibrationTarget as SlaveTarget
+    from slave.camera import SimCamera
+
+    cam = SimCamera(seed=5, target=SlaveTarget(rows_below_axis_m=(0.065,)))
+    cal = calibrate(cam.render_image(0.0, 0.0, 0.05, 0.05), CalibrationTarget(rows_below_axis_m=(0.065,)))
+    assert cal is not None and cal.H is not None
+    for xa, xb in ((0.0, 0.05), (0.03, 0.055), (0.06, 0.06)):
+        img = cam.render_image(0.0, xa, xb, 0.05)
+        assert abs(localise_block(img, cal) - xb) < 5e-4 and abs(localise_arm_tip(img, cal) - xa) < 5e-4
+
+
+def test_teleop_sim_with_mujoco_frames_finds_the_block_and_the_overlay_error_falls():
+    _gl_or_skip()
+    m = _sim({"hardware.backend": "mujoco", "camera.enabled": True, "camera.width": 320, "camera.height": 240,
+              "operator.start_s": 3.0})
+    v = m["vision"]
+    assert v["rest_position_error_m"] < 1e-3 < v["apriori_rest_position_error_m"]
+    o = m["overlay_error_px"]
+    assert o["after"] < 0.25 * o["before"]
