@@ -224,7 +224,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
             margs += ["--no-vision"]
         if console is not None:
             margs += ["--console", str(console)] + (["--console-bind", console_bind] if console_bind else [])
-        nodes["master"] = Node("master", margs, logs / "master.log")
+        nodes["master"] = Node("master", margs + list(slave_args), logs / "master.log")  # the site's back-end too
         m = nodes["master"]
         if on_master_up is not None:
             if not m.wait_for_line("running", 30):

@@ -87,8 +87,8 @@ class CameraParams:
     fps: float = 10.0          # the sim's default; the slave node defaults to 30 fps
     quality: int = 80          # JPEG quality
     record_every: int = 5      # keep every n-th overlaid frame in the run's recording
-    width: int = 640           # frame size (px)
-    height: int = 480
+    width: int = 0             # frame size (px); 0: the back-end's default (simulated 640x480, mujoco 320x240)
+    height: int = 0
 
 
 @dataclass
@@ -194,7 +194,7 @@ class Scenario:
             bad("camera.fps", f"must be in (0, 120], got {self.camera.fps}")
         if not (1 <= self.camera.quality <= 100) or self.camera.record_every < 1:
             bad("camera", "quality must be 1..100 and record_every >= 1")
-        if not (16 <= self.camera.width <= 4096 and 16 <= self.camera.height <= 4096):
+        if not all(v == 0 or 16 <= v <= 4096 for v in (self.camera.width, self.camera.height)):
             bad("camera", f"width and height must be 16..4096 px, got {self.camera.width}x{self.camera.height}")
         if self.hardware.backend not in ("simulated", "mujoco"):
             bad("hardware.backend", f"must be simulated or mujoco, got {self.hardware.backend!r}")

@@ -85,10 +85,14 @@ def add_arguments(p) -> None:
                    help="the longest round trip the master can answer (default: the scenario's "
                         "link.max_round_trip_s, 200 s): the tables of commands sent, of the model's history and of "
                         "the camera's prediction history hold S s each, so memory is S x their rates")
+    from slave.backends import add_hardware_arguments
+    add_hardware_arguments(p)  # the slave site's back-end: its arm design and its camera (frame size, target)
 
 
 def _overrides(args) -> dict:
-    o: dict = {}
+    from slave.backends import hardware_overrides
+
+    o: dict = hardware_overrides(args)
     if args.correction is not None:
         o["correction"] = args.correction
     if args.seed is not None:
@@ -139,7 +143,11 @@ def run(args) -> int:
     if not args.no_vision:
         from .vision_worker import VisionWorker
 
+        from slave.backends import master_view
+
+        shape, target = master_view(sc)  # the slave site's camera: frame size and calibration target
         vw = VisionWorker(vm, mode=args.vision_worker, recorder=rec, topic=f"teleop/{robot}/overlay",
+                          frame_shape=shape, target=target,
                           record_every=sc.camera.record_every, quality=sc.camera.quality,
                           want_jpeg=args.console is not None, clock=clock, horizon_s=sc.link.max_round_trip_s,
                           log=lambda line: rt.log(f"master {robot}: {line}"))

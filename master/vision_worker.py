@@ -108,11 +108,14 @@ class VisionCore:
     """MasterVision fed with snapshots: one :meth:`process` per frame, a plain dict back (picklable)."""
 
     def __init__(self, uses_geometry: bool, *, horizon_s: float = 120.0, frame_shape=(480, 640),
-                 max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0):
+                 max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0,
+                 target=None):
         from .fusion import MasterVision
+        from .vision import CalibrationTarget
 
         self.view = _ModelView(uses_geometry)
-        self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s)
+        self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s,
+                                   target=target if target is not None else CalibrationTarget())
         self.vision.set_horizon(horizon_s)
         self.quality = int(quality)
         self.want_jpeg = bool(want_jpeg)
@@ -204,13 +207,13 @@ class VisionWorker:
     def __init__(self, vm, *, mode: str = "process", horizon_s: float = 120.0, frame_shape=(480, 640),
                  max_age_s: float = 2.0, recorder=None, topic: str = "teleop/overlay", record_every: int = 5,
                  quality: int = 80, on_result=None, want_jpeg: bool = False, log=None, max_records: int = 200_000,
-                 clock=time.monotonic):
+                 clock=time.monotonic, target=None):
         if mode not in MODES:
             raise ValueError(f"vision mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
         self._core_kwargs = dict(uses_geometry=vm.uses_geometry, horizon_s=horizon_s, frame_shape=tuple(frame_shape),
                                  max_age_s=max_age_s, quality=quality, want_jpeg=want_jpeg,
-                                 record_every=max(1, int(record_every)) if recorder is not None else 0)
+                                 record_every=max(1, int(record_every)) if recorder is not None else 0, target=target)
         self._positions: deque = deque()
         # what the loop hands over between two frames, bounded for a master that never gets a frame and a child
         # that is slow for a while: snapshots over the prediction history's span (the longest round trip) at

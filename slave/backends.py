@@ -59,22 +59,38 @@ def hardware_overrides(args) -> dict:
 
 # the calibration target of the shipped MuJoCo rig (slave/scenes/rig.xml): two rows of three dots
 MUJOCO_TARGET_ROWS_M = (0.08,)
+DEFAULT_FRAME = {"simulated": (640, 480), "mujoco": (320, 240)}  # MuJoCo's renderer costs ~4x per pixel
+
+
+def camera_spec(sc, fps: float | None = None) -> dict:
+    """What a camera process needs to build the scenario's camera (plain values: it crosses a process spawn)."""
+    c, h = sc.camera, sc.hardware
+    w0, h0 = DEFAULT_FRAME[h.backend]
+    return {"backend": h.backend, "scene": h.scene or None, "mapping": h.mapping or None, "width": c.width or w0,
+            "height": c.height or h0, "fps": float(fps if fps is not None else c.fps), "seed": sc.seed}
+
+
+def master_view(sc) -> tuple[tuple[int, int], object]:
+    """(frame shape (rows, columns), the calibration target) the master expects from the scenario's camera."""
+    from master.vision import CalibrationTarget
+
+    s = camera_spec(sc)
+    target = CalibrationTarget(rows_below_axis_m=MUJOCO_TARGET_ROWS_M) if s["backend"] == "mujoco" else CalibrationTarget()
+    return (s["height"], s["width"]), target
+
+
+def camera_of(spec: dict):
+    """The camera a :func:`camera_spec` describes: ``due(t)``, ``render_image(t, x_arm, x_block, rest)``,
+    ``width``, ``height``."""
+    if spec["backend"] == "mujoco":
+        from .mujoco_camera import MujocoCamera
+
+        return MujocoCamera(spec["scene"], spec["mapping"], width=spec["width"], height=spec["height"], fps=spec["fps"])
+    from .camera import SimCamera
+
+    return SimCamera(width=spec["width"], height=spec["height"], fps=spec["fps"], seed=spec["seed"])
 
 
 def camera_from(sc):
-    """(camera, the calibration target the master knows) for the scenario's back-end.
-
-    The camera has ``due(t)``, ``render_image(t, x_arm, x_block, rest)``, ``width``, ``height``.
-    """
-    from master.vision import CalibrationTarget
-
-    c = sc.camera
-    if sc.hardware.backend == "mujoco":
-        from .mujoco_camera import MujocoCamera
-
-        cam = MujocoCamera(sc.hardware.scene or None, sc.hardware.mapping or None, width=c.width, height=c.height,
-                           fps=c.fps)
-        return cam, CalibrationTarget(rows_below_axis_m=MUJOCO_TARGET_ROWS_M)
-    from .camera import SimCamera
-
-    return SimCamera(width=c.width, height=c.height, fps=c.fps, seed=sc.seed), CalibrationTarget()
+    """(camera, the calibration target the master knows) for the scenario's back-end."""
+    return camera_of(camera_spec(sc)), master_view(sc)[1]

@@ -80,7 +80,7 @@ def _overrides(args) -> dict:
     return o
 
 
-def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
+def _camera_main(conn, shared, stop, rate_hz: float, spec: dict, quality: int, record_path: str | None,
                  topic: str) -> None:
     """The camera process: render, encode, hand the wire message to the slave.
 
@@ -94,14 +94,15 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
     import signal as _signal
 
     _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # the slave stops us through ``stop``
-    from slave.camera import SimCamera, encode_jpeg
+    from slave.backends import camera_of
+    from slave.camera import encode_jpeg
 
     rec = None
     if record_path:
         from common.recording import Recorder
 
         rec = Recorder(record_path, node="slave-camera", clock="monotonic")
-    cam = SimCamera(fps=rate_hz, seed=seed)
+    cam = camera_of(spec)  # the back-end's camera: the built-in renderer, or MuJoCo's for the mujoco back-end
     period = 1.0 / rate_hz
     next_t = time.monotonic()
     seq = 0
@@ -129,7 +130,7 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
 class _Camera:
     """The simulated camera in a child process, and the thread that publishes its frames."""
 
-    def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80):
+    def __init__(self, rate_hz: float, spec: dict, record_path: str | None, topic: str, quality: int = 80):
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
@@ -137,7 +138,7 @@ class _Camera:
         self._stop = ctx.Event()
         self._rx, tx = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_camera_main, name="slave-camera", daemon=True,
-                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic))
+                                args=(tx, self.shared, self._stop, rate_hz, spec, quality, record_path, topic))
         self.proc.start()
         tx.close()
         self.sent = 0
@@ -215,7 +216,9 @@ def run(args) -> int:
         if phys is None:
             print("teleop slave: error: --frames needs the simulated hardware's camera", file=sys.stderr)
             return 2
-        frames = _Camera(args.frames, sc.seed, str(Path(args.record) / "slave_camera.mcap") if args.record else None,
+        from slave.backends import camera_spec
+
+        frames = _Camera(args.frames, camera_spec(sc, args.frames), str(Path(args.record) / "slave_camera.mcap") if args.record else None,
                          wire.key(robot, "frame"))
     rc = 0
     with zenoh.open(conf) as session:
