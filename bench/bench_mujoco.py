@@ -10,6 +10,8 @@
 * ``render``: one camera frame, render + JPEG encode (quality 80), MuJoCo's renderer (EGL; Mesa's software
   EGL on a machine without GPU) against the built-in renderer (slave/camera.py), at 320x240 and 640x480;
   interleaved, median ms.
+* ``master_vision``: the master's work per frame (decode + calibrate + localise block and arm) on MuJoCo frames
+  (homography, grid target) against built-in frames (flat model), interleaved, median ms.
 
     .venv/bin/python bench/bench_mujoco.py [--seconds 20] [--skip-loops]
 
@@ -127,6 +129,43 @@ def render(frames: int = 40) -> list[dict]:
     return out
 
 
+def master_vision(frames: int = 30) -> list[dict]:
+    """Master side per frame: decode + calibrate + localise block and arm, MuJoCo frames (homography from the
+    grid target, searched in the whole image every frame) against built-in frames (flat model, tracked)."""
+    from master.vision import CalibrationTarget, Calibrator, decode_frame, localise_arm_tip, localise_block
+    from slave.backends import MUJOCO_TARGET_ROWS_M
+    from slave.camera import SimCamera, encode_jpeg
+    from slave.mujoco_camera import MujocoCamera, gl_available
+
+    if gl_available() is not None:
+        return []
+    out = []
+    for w, h in ((320, 240), (640, 480)):
+        src = {"mujoco": (MujocoCamera(width=w, height=h), CalibrationTarget(rows_below_axis_m=MUJOCO_TARGET_ROWS_M)),
+               "builtin": (SimCamera(width=w, height=h, seed=1), CalibrationTarget())}
+        jpegs = {k: [encode_jpeg(c.render_image(i / 30, 0.03 + 0.02 * math.sin(i / 5), 0.05, 0.05), 80)
+                     for i in range(frames)] for k, (c, _t) in src.items()}
+        cal = {k: Calibrator(t) for k, (_c, t) in src.items()}
+        times = {k: [] for k in src}
+        for i in range(frames):
+            for k in src:
+                a = time.perf_counter()
+                img = decode_frame(jpegs[k][i], (h, w))
+                c = cal[k].update(img)
+                localise_block(img, c)
+                localise_arm_tip(img, c)
+                times[k].append((time.perf_counter() - a) * 1e3)
+        ref = _pct(times["builtin"], 0.5)
+        for k, v in times.items():
+            d = {"bench": "mujoco", "figure": "master_vision", "frames_from": k, "size": f"{w}x{h}",
+                 "median_ms": round(_pct(v, 0.5), 2), "p99_ms": round(_pct(v, 0.99), 2)}
+            if k == "mujoco":
+                d["median_vs_builtin"] = round(_pct(v, 0.5) / ref, 1)
+            out.append(d)
+        src["mujoco"][0].close()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="loop measurement per back-end (s)")
@@ -136,6 +175,8 @@ def main() -> None:
     for d in step_read():
         emit(d)
     for d in render():
+        emit(d)
+    for d in master_vision():
         emit(d)
     if not a.skip_loops:
         for d in loops(a.seconds):

@@ -209,3 +209,40 @@ def test_teleop_sim_with_mujoco_frames_finds_the_block_and_the_overlay_error_fal
     assert v["rest_position_error_m"] < 1e-3 < v["apriori_rest_position_error_m"]
     o = m["overlay_error_px"]
     assert o["after"] < 0.25 * o["before"]
+
+
+# ---- teleop diagnose on MuJoCo data: effects nobody here wrote ------------------------------------------------
+
+def _diagnose_mujoco(tmp_path, scene, **overrides):
+    """`teleop sim` over the MJCF (quick scenario), then `teleop diagnose` on its slave.csv, as a user runs them."""
+    import json
+    import subprocess
+    import sys
+
+    from common.sim_cli import simulate
+
+    out = tmp_path / "run"
+    sc = scenario_mod.load("quick", {"hardware.backend": "mujoco", "hardware.scene": str(scene), **overrides})
+    simulate(sc, out, plots=False)
+    p = subprocess.run([sys.executable, "-m", "common.cli", "diagnose", str(out / "slave.csv"), "--json", "--no-report",
+                        "--quiet"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout)
+
+
+def test_diagnosis_names_the_friction_added_to_the_mjcf(tmp_path):
+    d = _diagnose_mujoco(tmp_path, SCENES / "rig_friction.xml")  # block joint frictionloss = 0.8 N
+    assert d["recommendation"] == "coulomb"
+    top = d["candidates"][0]
+    assert top["effect"] == "coulomb" and 0.6 < top["parameters"]["coulomb"] < 1.1
+    assert top["rms_error_N"] < 0.4 * d["rms_error_N"]
+
+
+def test_diagnosis_names_a_hardening_spring_for_the_mjcf_end_stop(tmp_path):
+    # a soft joint limit 14 mm in, stiffer past 7 N: the operator presses to 8-10 N, so the data reach it
+    d = _diagnose_mujoco(tmp_path, SCENES / "rig_endstop.xml", **{"operator.targets_N": [8.0, 10.0, 9.0, 10.0, 8.0, 10.0]})
+    top = d["candidates"][0]
+    hardening = top["effect"] == "cubic_stiffness" and top["parameters"]["k3"] > 0 or (
+        top["effect"] == "hunt_crossley" and top["parameters"]["n"] > 1.3)
+    assert hardening, top
+    assert top["rms_error_N"] < 0.75 * d["rms_error_N"]  # measured 0.65x on this 40 s run, 0.27x on paper's 120 s
