@@ -246,3 +246,31 @@ def test_diagnosis_names_a_hardening_spring_for_the_mjcf_end_stop(tmp_path):
         top["effect"] == "hunt_crossley" and top["parameters"]["n"] > 1.3)
     assert hardening, top
     assert top["rms_error_N"] < 0.75 * d["rms_error_N"]  # measured 0.65x on this 40 s run, 0.27x on paper's 120 s
+
+
+# ---- the three processes over Zenoh, MuJoCo frames --------------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_demo_over_zenoh_on_mujoco_identifies_the_block_and_localises_it_in_mujoco_frames(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from nodes_util import ROOT, robot_id
+
+    _gl_or_skip()
+    out = tmp_path / "demo"
+    cmd = [sys.executable, "-m", "common.cli", "demo", "--hardware", "mujoco", "--delay", "1", "--duration", "45",
+           "--out", str(out), "--quiet", "--no-plots", "--robot", robot_id("mjdemo"), "--no-console"]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["truth"] == {"mass": 0.4, "damping": 5.0, "stiffness": 500.0}  # the slave ran the MJCF
+    assert m["force_rms_error_N"] <= 0.05 * m["force_peak_N"]
+    assert abs(m["params"]["stiffness"] - 499.4) < 0.05 * 499.4
+    v = m["vision"]
+    assert v["frames_ok"] > 50
+    assert v["rest_position_error_m"] < 1e-3 < v["apriori_rest_position_error_m"]
+    o = m["overlay_error_px"]
+    assert o["after"] < 0.25 * o["before"]
