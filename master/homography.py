@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 MAX_CANDIDATES = 12   # dot candidates tried in combinations (C(12, 6) = 924 fits at most)
+MAX_STRIP_WIDTHS = 4  # a rectified strip is at most this many image widths long
 
 
 def apply(H: np.ndarray, xy) -> np.ndarray:
@@ -120,6 +121,8 @@ def calibrate_grid(image: np.ndarray, target, *, max_residual_px: float = 1.0):
         return None
     xs = sorted(target.x_m)
     u0, v0, k, a = local_frame(H, 0.5 * (xs[0] + xs[-1]))
+    if not (math.isfinite(k) and k > 0 and abs(a) < 0.5 * math.pi):
+        return None  # +x must run left to right in the image (the camera is not mounted upside down)
     x0_px, row_px = (float(c) for c in apply(H, [(0.0, 0.0)])[0])
     return Calibration(px_per_m=k, x0_px=x0_px, row_px=row_px, angle_rad=a, residual_px=res,
                        marker_px=tuple((float(p[0]), float(p[1])) for p in pts), H=tuple(map(tuple, H)))
@@ -138,9 +141,13 @@ def strip(image: np.ndarray, calib, y_lo_m: float, y_hi_m: float):
     # the axis' visible range at height ym: where the line y = ym crosses the image's left and right edges
     xl = to_plane(Hi, 0.0, float(apply(H, [(0.0, ym)])[0, 1]))[0]
     xr = to_plane(Hi, Wimg - 1.0, float(apply(H, [(0.0, ym)])[0, 1]))[0]
+    if not all(math.isfinite(v) for v in (xl, xr, k)) or k <= 0:
+        return np.zeros((1, 1, 3), image.dtype), 0.0, 0, 0
     x_start = min(xl, xr) - 2.0 / k
-    ncols = int(math.ceil((max(xl, xr) - x_start) * k)) + 4
-    nrows = max(1, int(round((y_hi_m - y_lo_m) * k)) + 1)
+    # a strip is about as long as the image is wide; a degenerate homography (a hostile frame's "target")
+    # must not make it allocate more than a few image widths
+    ncols = min(int(math.ceil((max(xl, xr) - x_start) * k)) + 4, MAX_STRIP_WIDTHS * Wimg)
+    nrows = min(max(1, int(round((y_hi_m - y_lo_m) * k)) + 1), Himg)
     S = np.array([[1.0 / k, 0.0, x_start], [0.0, -1.0 / k, y_hi_m], [0.0, 0.0, 1.0]])  # strip (i, j) -> plane
     M = H @ S                                                                      # strip (i, j) -> image
     out = cv2.warpPerspective(image, M, (ncols, nrows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
