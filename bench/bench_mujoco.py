@@ -36,13 +36,13 @@ def _pct(v: list[float], q: float) -> float:
 
 
 def step_read(periods: int = 20000, batch: int = 1000) -> list[dict]:
-    from common import scenario as scenario_mod
-    from slave.backends import hardware_from
+    from common.app import scenario as scenario_mod
+    from common.app.build import hardware_from
 
     hws = {}
     for name in ("simulated", "mujoco"):
         sc = scenario_mod.load("paper", {"hardware.backend": name})
-        hw = hardware_from(sc)
+        hw = hardware_from(sc).hw
         hw.configure()
         hw.activate()
         hws[name] = [hw, 0, []]  # hardware, period index, samples (µs)
@@ -133,7 +133,7 @@ def master_vision(frames: int = 30) -> list[dict]:
     """Master side per frame: decode + calibrate + localise block and arm, MuJoCo frames (homography from the
     grid target, searched in the whole image every frame) against built-in frames (flat model, tracked)."""
     from master.vision import CalibrationTarget, Calibrator, decode_frame, localise_arm_tip, localise_block
-    from slave.backends import MUJOCO_TARGET_ROWS_M
+    from common.app.build import MUJOCO_TARGET_ROWS_M
     from slave.camera import SimCamera, encode_jpeg
     from slave.mujoco_camera import MujocoCamera, gl_available
 

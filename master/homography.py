@@ -7,8 +7,9 @@ positions and their image centres; nothing else is shared with the camera. A fla
 rotation: ``master.vision.Calibration`` without ``H``) is the special case of an ``H`` whose last row is
 (0, 0, 1); the built-in renderer's target (three dots on a line) can only give that one.
 
-:func:`calibrate_grid` finds a grid target (:class:`master.vision.CalibrationTarget` with ``rows_below_axis_m``)
-and returns a :class:`master.vision.Calibration` carrying ``H``; :func:`strip` resamples the image along the axis
+:func:`fit`, :func:`grid_points` and :func:`order_grid` serve ``master.vision.calibrate`` for a grid target
+(``CalibrationTarget.rows_below_axis_m``), whose :class:`master.vision.Calibration` then carries ``H``;
+:func:`strip` resamples the image along the axis
 in plane coordinates (``cv2.warpPerspective``), so ``localise_block`` / ``localise_arm_tip`` measure sub-pixel
 edges in the rectified strip exactly as in a flat image.
 
@@ -18,7 +19,6 @@ Plain code: no clock, no I/O.
 from __future__ import annotations
 
 import math
-from itertools import combinations
 
 import cv2
 import numpy as np
@@ -69,7 +69,7 @@ def grid_points(target) -> np.ndarray:
     return np.array([(x, -d) for d in rows for x in xs], dtype=np.float64)
 
 
-def _order(combo, n_rows: int, n_cols: int):
+def order_grid(combo, n_rows: int, n_cols: int):
     """Candidates -> grid order: split by row (v), then by column (u); None if rows overlap in v."""
     by_v = sorted(combo, key=lambda c: c[1])
     rows = [sorted(by_v[i * n_cols:(i + 1) * n_cols]) for i in range(n_rows)]
@@ -77,55 +77,6 @@ def _order(combo, n_rows: int, n_cols: int):
         if max(c[1] for c in a) >= min(c[1] for c in b):
             return None
     return [c for r in rows for c in r]
-
-
-def calibrate_grid(image: np.ndarray, target, *, max_residual_px: float = 1.0):
-    """A :class:`master.vision.Calibration` with the homography from a grid target, or None if not found."""
-    from .vision import Calibration, _dot_candidates, _gray, _refine_centre
-
-    gray = _gray(image)
-    cands = _dot_candidates(gray, 0, 0)
-    world = grid_points(target)
-    n_cols = len(target.x_m)
-    n_rows = len(world) // n_cols
-    n = len(world)
-    if len(cands) < n:
-        return None
-    if len(cands) > MAX_CANDIDATES:  # the target's dots share a radius
-        med = float(np.median([c[2] for c in cands]))
-        cands = sorted(cands, key=lambda c: abs(c[2] - med))[:MAX_CANDIDATES]
-    best = None
-    for combo in combinations(cands, n):
-        radii = [c[2] for c in combo]
-        if max(radii) > 1.6 * min(radii):
-            continue
-        ordered = _order(combo, n_rows, n_cols)
-        if ordered is None:
-            continue
-        H, res = fit(world, np.array([(c[0], c[1]) for c in ordered]))
-        if H is None or res > 3.0 * max_residual_px:
-            continue
-        if best is None or res < best[0]:
-            best = (res, ordered)
-    if best is None:
-        return None
-    refined = []
-    for u, v, r in best[1]:
-        c = _refine_centre(gray, u, v, r)
-        if c is None:
-            return None
-        refined.append(c)
-    pts = np.array(refined)
-    H, res = fit(world, pts)
-    if H is None or res > max_residual_px:
-        return None
-    xs = sorted(target.x_m)
-    u0, v0, k, a = local_frame(H, 0.5 * (xs[0] + xs[-1]))
-    if not (math.isfinite(k) and k > 0 and abs(a) < 0.5 * math.pi):
-        return None  # +x must run left to right in the image (the camera is not mounted upside down)
-    x0_px, row_px = (float(c) for c in apply(H, [(0.0, 0.0)])[0])
-    return Calibration(px_per_m=k, x0_px=x0_px, row_px=row_px, angle_rad=a, residual_px=res,
-                       marker_px=tuple((float(p[0]), float(p[1])) for p in pts), H=tuple(map(tuple, H)))
 
 
 def strip(image: np.ndarray, calib, y_lo_m: float, y_hi_m: float):

@@ -320,7 +320,7 @@ def calibrate(image: np.ndarray, target: CalibrationTarget = CalibrationTarget()
     (the camera is not mounted upside down). A grid target (``rows_below_axis_m``) gives a homography.
     """
     if target.rows_below_axis_m:
-        return _homography.calibrate_grid(image, target, max_residual_px=max_residual_px)
+        return _calibrate_grid(image, target, max_residual_px=max_residual_px)
     if hint is not None:
         found = _calibrate_in(image, target, hint, max_angle_rad, max_residual_px)
         if found is not None:
@@ -390,6 +390,53 @@ def _calibrate_in(image, target, hint, max_angle_rad, max_residual_px) -> Calibr
     P0 = A + d * k * np.array([math.sin(a), -math.cos(a)])
     return Calibration(px_per_m=k, x0_px=float(P0[0]), row_px=float(P0[1]), angle_rad=a, residual_px=res,
                        marker_px=tuple((float(p[0]), float(p[1])) for p in pts))
+
+
+def _calibrate_grid(image: np.ndarray, target, *, max_residual_px: float = 1.0) -> "Calibration | None":
+    """A :class:`Calibration` with the homography from a grid target (master/homography.py), or None."""
+    gray = _gray(image)
+    cands = _dot_candidates(gray, 0, 0)
+    world = _homography.grid_points(target)
+    n_cols = len(target.x_m)
+    n_rows = len(world) // n_cols
+    n = len(world)
+    if len(cands) < n:
+        return None
+    if len(cands) > _homography.MAX_CANDIDATES:  # the target's dots share a radius
+        med = float(np.median([c[2] for c in cands]))
+        cands = sorted(cands, key=lambda c: abs(c[2] - med))[:_homography.MAX_CANDIDATES]
+    best = None
+    for combo in combinations(cands, n):
+        radii = [c[2] for c in combo]
+        if max(radii) > 1.6 * min(radii):
+            continue
+        ordered = _homography.order_grid(combo, n_rows, n_cols)
+        if ordered is None:
+            continue
+        H, res = _homography.fit(world, np.array([(c[0], c[1]) for c in ordered]))
+        if H is None or res > 3.0 * max_residual_px:
+            continue
+        if best is None or res < best[0]:
+            best = (res, ordered)
+    if best is None:
+        return None
+    refined = []
+    for u, v, r in best[1]:
+        c = _refine_centre(gray, u, v, r)
+        if c is None:
+            return None
+        refined.append(c)
+    pts = np.array(refined)
+    H, res = _homography.fit(world, pts)
+    if H is None or res > max_residual_px:
+        return None
+    xs = sorted(target.x_m)
+    u0, v0, k, a = _homography.local_frame(H, 0.5 * (xs[0] + xs[-1]))
+    if not (math.isfinite(k) and k > 0 and abs(a) < 0.5 * math.pi):
+        return None  # +x must run left to right in the image (the camera is not mounted upside down)
+    x0_px, row_px = (float(c) for c in _homography.apply(H, [(0.0, 0.0)])[0])
+    return Calibration(px_per_m=k, x0_px=x0_px, row_px=row_px, angle_rad=a, residual_px=res,
+                       marker_px=tuple((float(p[0]), float(p[1])) for p in pts), H=tuple(map(tuple, H)))
 
 
 class Calibrator:

@@ -45,7 +45,8 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common import rt, wire
+from common import wire
+from common.shell import runtime as rt
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -111,11 +112,10 @@ class VisionCore:
                  max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0,
                  target=None):
         from .fusion import MasterVision
-        from .vision import CalibrationTarget
 
         self.view = _ModelView(uses_geometry)
         self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s,
-                                   target=target if target is not None else CalibrationTarget())
+                                   **({} if target is None else {"target": target}))
         self.vision.set_horizon(horizon_s)
         self.quality = int(quality)
         self.want_jpeg = bool(want_jpeg)
@@ -199,7 +199,7 @@ class VisionWorker:
     ``on_result(frame, jpeg)`` (optional) is called in the worker's thread for
     every frame that gave an overlay, with a :class:`FrameSummary` and the
     overlaid frame as JPEG (``None`` unless ``want_jpeg`` or it was recorded).
-    ``recorder`` (a ``common.recording.Recorder``, which is thread-safe)
+    ``recorder`` (a ``common.shell.recording.Recorder``, which is thread-safe)
     receives every ``record_every``-th overlaid frame as
     ``foxglove.CompressedImage`` on ``topic``.
     """
@@ -290,6 +290,12 @@ class VisionWorker:
     def start(self) -> "VisionWorker":
         self._thread.start()
         return self
+
+    def __enter__(self) -> "VisionWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def close(self, timeout_s: float = 3.0) -> None:
         with self._cond:

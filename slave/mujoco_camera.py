@@ -18,10 +18,13 @@ import os
 
 import numpy as np
 
+from common.physics import ArmParams
+
+from .mujoco_hw import MujocoHardware, import_mujoco
+from .simulated import SensorParams
+
 
 def _mujoco():
-    from .mujoco_hw import import_mujoco
-
     return import_mujoco()
 
 
@@ -61,10 +64,6 @@ class MujocoCamera:
     def __init__(self, scene: str | None = None, mapping=None, *, width: int = 640, height: int = 480,
                  fps: float = 30.0):
         mujoco = _mujoco()
-        from .mujoco_hw import MujocoHardware
-        from .simulated import SensorParams
-        from common.physics import ArmParams
-
         # the same scene and mapping as the back-end: positions, offsets and names come from one place
         self._hw = MujocoHardware(ArmParams(), SensorParams(), scene, mapping)
         m = self._hw.model

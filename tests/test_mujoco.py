@@ -18,9 +18,9 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")  # before the first import: the camera needs offscreen GL
 mujoco = pytest.importorskip("mujoco", reason="mujoco not installed (pip install -e '.[mujoco]')")
 
-from common import scenario as scenario_mod  # noqa: E402
+from common.app import scenario as scenario_mod  # noqa: E402
 from common.physics import ArmParams  # noqa: E402
-from slave.backends import BackendError, hardware_from  # noqa: E402
+from common.app.build import MUJOCO_TARGET_ROWS_M, hardware_from  # noqa: E402
 from slave.hal import HardwareStateError, Lifecycle  # noqa: E402
 from slave.mujoco_hw import MujocoHardware, SceneError  # noqa: E402
 from slave.simulated import SensorParams  # noqa: E402
@@ -87,20 +87,22 @@ def test_a_bad_mapping_is_refused_with_one_line_naming_the_part(tmp_path):
     with pytest.raises(SceneError, match="unknown key 'arm_jont'"):
         MujocoHardware(ArmParams(), SensorParams(), None, str(bad))
     with pytest.raises(scenario_mod.ScenarioError, match="hardware.backend"):
-        scenario_mod.load("quick", {"hardware.backend": "gazebo"})
+        hardware_from(scenario_mod.load("quick", {"hardware.backend": "gazebo"}))
+    with pytest.raises(scenario_mod.ScenarioError, match=r"arm.mass_kg is 2 but the scene's arm has 1 kg"):
+        hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco", "arm.mass_kg": 2.0}))
     with pytest.raises(scenario_mod.ScenarioError, match="hardware.scene"):
         scenario_mod.load("quick", {"hardware.backend": "mujoco", "hardware.scene": str(tmp_path / "none.xml")})
 
 
 def test_backend_is_chosen_by_name_from_the_scenario():
-    sim = hardware_from(scenario_mod.load("quick"))
-    mj = hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"}))
+    sim = hardware_from(scenario_mod.load("quick")).hw
+    mj = hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"})).hw
     assert type(sim).__name__ == "SimulatedHardware" and isinstance(mj, MujocoHardware)
     assert mj.truth() == {"mass": 0.4, "damping": 5.0, "stiffness": 500.0}
 
 
 def _sim(overrides):
-    from common.sim_cli import simulate
+    from common.app.sim_cmd import simulate
 
     sc = scenario_mod.load("quick", {"duration_s": 30.0, **overrides})
     return simulate(sc, None, plots=False)
@@ -118,7 +120,9 @@ def test_a_users_own_mjcf_runs_through_its_mapping_without_code_changes():
     hw = MujocoHardware(ArmParams(), SensorParams(), USER_XML, USER_MAP)
     assert hw.truth() == pytest.approx({"mass": 0.7, "damping": 8.0, "stiffness": 800.0})
     assert hw.rest_position_m == pytest.approx(0.065) and hw.arm_design.mass_kg == pytest.approx(1.6)
-    m = _sim({"hardware.backend": "mujoco", "hardware.scene": USER_XML, "hardware.mapping": USER_MAP})
+    # the scenario's [arm] is what the master believes: the user's design values (the back-end checks them)
+    m = _sim({"hardware.backend": "mujoco", "hardware.scene": USER_XML, "hardware.mapping": USER_MAP,
+              "arm.mass_kg": 1.6, "arm.damping_Ns_m": 3.0})
     k_eff = sum(k for _f, k, _j in static_press(USER_XML, USER_MAP)) / 3
     assert abs(m["params"]["stiffness"] - k_eff) / k_eff < 0.05   # 800 N/m in the user's scene, not the rig's 500
     assert abs(m["params"]["mass"] - 0.7) < 0.15
@@ -136,7 +140,7 @@ def test_the_mujoco_backend_missing_is_one_line(monkeypatch):
         return real(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_mujoco)
-    with pytest.raises(BackendError, match=r"pip install 'teleop-vpm\[mujoco\]'"):
+    with pytest.raises(scenario_mod.ScenarioError, match=r"pip install 'teleop-vpm\[mujoco\]'"):
         hardware_from(scenario_mod.load("quick", {"hardware.backend": "mujoco"}))
 
 
@@ -170,7 +174,6 @@ def test_vision_localises_block_and_arm_within_1_mm_in_mujocos_perspective_image
     import numpy as np
 
     from master.vision import CalibrationTarget, calibrate
-    from slave.backends import MUJOCO_TARGET_ROWS_M
     from slave.mujoco_camera import MujocoCamera
 
     cam = MujocoCamera(width=size[0], height=size[1])
@@ -219,12 +222,12 @@ def _diagnose_mujoco(tmp_path, scene, **overrides):
     import subprocess
     import sys
 
-    from common.sim_cli import simulate
+    from common.app.sim_cmd import simulate
 
     out = tmp_path / "run"
     sc = scenario_mod.load("quick", {"hardware.backend": "mujoco", "hardware.scene": str(scene), **overrides})
     simulate(sc, out, plots=False)
-    p = subprocess.run([sys.executable, "-m", "common.cli", "diagnose", str(out / "slave.csv"), "--json", "--no-report",
+    p = subprocess.run([sys.executable, "-m", "common.app.cli", "diagnose", str(out / "slave.csv"), "--json", "--no-report",
                         "--quiet"], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     return json.loads(p.stdout)
@@ -261,7 +264,7 @@ def test_demo_over_zenoh_on_mujoco_identifies_the_block_and_localises_it_in_mujo
 
     _gl_or_skip()
     out = tmp_path / "demo"
-    cmd = [sys.executable, "-m", "common.cli", "demo", "--hardware", "mujoco", "--delay", "1", "--duration", "45",
+    cmd = [sys.executable, "-m", "common.app.cli", "demo", "--hardware", "mujoco", "--delay", "1", "--duration", "45",
            "--out", str(out), "--quiet", "--no-plots", "--robot", robot_id("mjdemo"), "--no-console"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]

@@ -45,7 +45,8 @@ import sys
 import time
 from pathlib import Path
 
-from . import scenario as scenario_mod
+from common.app import build, scenario as scenario_mod
+from master.virtual_model import CORRECTIONS
 
 
 def add_arguments(p) -> None:
@@ -53,7 +54,7 @@ def add_arguments(p) -> None:
     p.add_argument("--delay", type=float, default=3.0, help="one-way delay through netem, s (default 3; the paper: 15)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds the master runs (default 60)")
     p.add_argument("--scenario", default="paper", help="scenario (%s, or a TOML file)" % ", ".join(scenario_mod.available()))
-    p.add_argument("--correction", choices=["none", "geometric", "full", "direct"], help="what the master corrects")
+    p.add_argument("--correction", choices=CORRECTIONS, help="what the master corrects")
     p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     p.add_argument("--robot", default="r1", help="robot id (default r1)")
     p.add_argument("--ports", metavar="A,B", help="loopback ports for the slave side and the master side "
@@ -71,8 +72,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-console", action="store_true", help="no operator console")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    from slave.backends import add_hardware_arguments
-    add_hardware_arguments(p)
+    build.add_hardware_arguments(p)
     p.add_argument("--report-only", action="store_true",
                    help="start nothing: write the report from the recording already in OUT/recording (e.g. a "
                         "docker compose run); the delay is read from netem's stats there")
@@ -103,11 +103,11 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child
 
 
 class Node:
-    """One child process: ``python -m common.cli ROLE ...``, stderr to a log file."""
+    """One child process: ``python -m common.app.cli ROLE ...``, stderr to a log file."""
 
     def __init__(self, role: str, argv: list[str], log_path: Path):
         self.role = role
-        self.argv = [sys.executable, "-m", "common.cli", role, *argv]
+        self.argv = [sys.executable, "-m", "common.app.cli", role, *argv]
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -266,9 +266,10 @@ def report(out: Path, *, delay_s: float, scenario: str, plots: bool = True, wall
     """metrics.json + CSV + plots from the recorded node logs (same definitions as teleop sim)."""
     import numpy as np
 
-    from . import metrics as metrics_mod
-    from . import report as report_mod
-    from .simulation import MASTER_COLUMNS, SLAVE_COLUMNS
+    from common import metrics as metrics_mod
+    from common.app import run_report as report_mod
+    from master.series import MASTER_COLUMNS
+    from slave.series import SLAVE_COLUMNS
 
     rec = out / "recording"
     ml = np.load(rec / "master_log.npz")
@@ -366,7 +367,7 @@ def _vision_metrics(rec: Path, m: dict, sc) -> dict | None:
 def _overlay_stills(rec: Path, out: Path, robot: str) -> list[str]:
     """overlay_before.jpg / overlay_after.jpg from the overlaid frames in master.mcap (as teleop sim --camera)."""
     try:
-        from .recording import read_recording
+        from common.shell.recording import read_recording
 
         before = after = None
         for r in read_recording(rec / "master.mcap", [f"teleop/{robot}/overlay"]):
@@ -467,7 +468,7 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
-                            on_master_up=master_up, slave_args=_hardware_args(args))
+                            on_master_up=master_up, slave_args=build.hardware_args(args))
     except RuntimeError as e:
         print(f"\nteleop demo: error: {e}", file=sys.stderr)
         return 1
@@ -505,13 +506,3 @@ def run(args) -> int:
               f"{_px(ov.get('before'))} before correction, {_px(ov.get('after'))} after")
     print(f"  report: {out / 'index.html'}  (metrics.json, recording/*.mcap, logs/)")
     return 0
-
-
-def _hardware_args(args) -> list[str]:
-    """The slave node's --hardware/--scene/--mapping, passed through from the demo's."""
-    out: list[str] = []
-    for flag in ("hardware", "scene", "mapping"):
-        v = getattr(args, flag, None)
-        if v:
-            out += [f"--{flag}", str(v)]
-    return out

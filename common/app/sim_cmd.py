@@ -11,16 +11,16 @@ import sys
 import time
 from pathlib import Path
 
-from . import metrics as metrics_mod
-from . import report
-from . import scenario as scenario_mod
+from common import metrics as metrics_mod
+from common.app import build, run_report as report, scenario as scenario_mod
+from master.virtual_model import CORRECTIONS
 
 
 def add_arguments(p) -> None:
     p.add_argument("--scenario", default="paper", help="scenario name (%s) or a TOML file" % ", ".join(scenario_mod.available()))
     p.add_argument("--delay", type=float, help="one-way delay in seconds (overrides the scenario)")
     p.add_argument("--duration", type=float, help="simulated seconds")
-    p.add_argument("--correction", choices=["none", "geometric", "full", "direct"], help="what the master corrects")
+    p.add_argument("--correction", choices=CORRECTIONS, help="what the master corrects")
     p.add_argument("--hidden", action="append", metavar="EFFECT", help="hide an effect in the environment "
                    "(coulomb, hunt_crossley, cubic_stiffness, quadratic_damping); repeatable")
     p.add_argument("--seed", type=int)
@@ -35,8 +35,7 @@ def add_arguments(p) -> None:
                         "(the operator waits one delay for the first frames, as the paper sets the model up from the camera first)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true")
-    from slave.backends import add_hardware_arguments
-    add_hardware_arguments(p)
+    build.add_hardware_arguments(p)
 
 
 def overrides_from(args) -> dict:
@@ -53,8 +52,7 @@ def overrides_from(args) -> dict:
         o["seed"] = args.seed
     if getattr(args, "camera", False):
         o["camera.enabled"] = True
-    from slave.backends import hardware_overrides
-    o.update(hardware_overrides(args))
+    o.update(build.hardware_overrides(args))
     if args.add_effect:
         o["model_change.add_effects"] = list(args.add_effect)
         if args.add_at is not None:
@@ -64,7 +62,9 @@ def overrides_from(args) -> dict:
 
 def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
     """Run one scenario and write its outputs to ``out``; returns metrics."""
-    from .simulation import MASTER_COLUMNS, SLAVE_COLUMNS, run
+    from common.app.lockstep import run
+    from master.series import MASTER_COLUMNS
+    from slave.series import SLAVE_COLUMNS
 
     r = run(sc, progress=progress, eq1_sign=eq1_sign)
     m, aligned = metrics_mod.compute(
@@ -112,7 +112,7 @@ def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True
 
 def _write_frames(out: Path, frames) -> list[str]:
     """The overlaid frames: an MCAP recording (foxglove.CompressedImage) and two stills for the page."""
-    from .recording import Recorder
+    from common.shell.recording import Recorder
 
     kept = [f for f in frames if f.jpeg is not None]
     with Recorder(out / "overlay.mcap", node="sim-master", clock="virtual") as rec:
@@ -153,10 +153,9 @@ def run(args) -> int:
             last[0] = now
             print(f"\r  simulated {t:6.1f} / {total:.0f} s", end="", file=sys.stderr, flush=True)
 
-    from slave.backends import BackendError
     try:
         m = simulate(sc, out, eq1_sign=+1.0 if args.eq1_as_printed else -1.0, plots=not args.no_plots, progress=progress)
-    except (BackendError, ValueError) as e:  # the back-end cannot be built (no mujoco, a bad scene or mapping)
+    except scenario_mod.ScenarioError as e:  # the back-end cannot be built (no mujoco, a bad scene or mapping)
         print(f"\rteleop sim: error: {e}", file=sys.stderr)
         return 2
     if not args.quiet:
