@@ -4,7 +4,7 @@
      against its mount stop (the joint's range starts at 0).
      Nominal values (the report's truth): arm 1.0 kg, 2.0 N·s/m; block 0.4 kg, 5.0 N·s/m, 500 N/m.
      Contact: the tool's solref/solimp make MuJoCo's soft contact stiff (≈ 4e5 N/m at 5 N), in series with the
-     block's spring: a static press measures 499.4 N/m (tests/test_mujoco.py).
+     block's spring: a static press measures 499.4 N/m (tests/sim/test_mujoco.py).
      Physics geoms are in group 3 (not rendered); what the camera sees are thin plates (0.5 mm) in the front plane
      y = -0.035 of the calibration target, sized as master.vision.SceneGeometry: one homography from the target
      maps all of them (a part standing out of that plane would show its side faces in perspective).

@@ -4,13 +4,13 @@
      against its mount stop (the joint's range starts at 0).
      Nominal values (the report's truth): arm 1.0 kg, 2.0 N·s/m; block 0.4 kg, 5.0 N·s/m, 500 N/m.
      Contact: the tool's solref/solimp make MuJoCo's soft contact stiff (≈ 4e5 N/m at 5 N), in series with the
-     block's spring: a static press measures 499.4 N/m (tests/test_mujoco.py).
+     block's spring: a static press measures 499.4 N/m (tests/sim/test_mujoco.py).
      Physics geoms are in group 3 (not rendered); what the camera sees are thin plates (0.5 mm) in the front plane
      y = -0.035 of the calibration target, sized as master.vision.SceneGeometry: one homography from the target
      maps all of them (a part standing out of that plane would show its side faces in perspective).
      The mapping that names the parts is rig.toml beside this file. -->
-<!-- tests/scenes: the shipped rig with a soft end stop 14 mm behind the block's rest (joint range 0..0.014 m, solreflimit 0.2 s): a spring that hardens past 7 N -->
-<mujoco model="teleop-rig-endstop">
+<!-- tests/sim/scenes: the shipped rig with Coulomb friction on the block's slide joint (frictionloss 0.8 N) -->
+<mujoco model="teleop-rig-friction">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.00025" integrator="implicitfast" gravity="0 0 -9.81"/>
   <visual>
@@ -63,7 +63,7 @@
     <!-- the environment: a block on a slide joint with spring stiffness, damping and mass; it rests against its
          mount stop at qpos = 0 (face at x = 0.05) -->
     <body name="block" pos="0.05 0 0">
-      <joint name="block_x" type="slide" axis="1 0 0" stiffness="500" damping="5.0" springref="0" range="0 0.014" solreflimit="0.2 1"/>
+      <joint name="block_x" type="slide" axis="1 0 0" stiffness="500" damping="5.0" springref="0" range="0 0.1" frictionloss="0.8"/>
       <inertial pos="0.015 0 0" mass="0.4" diaginertia="0.0002 0.0002 0.0002"/>
       <geom name="block_face" class="phys" type="box" pos="0.015 0 0" size="0.015 0.03 0.035"
             contype="0" conaffinity="2"/>
