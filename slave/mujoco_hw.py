@@ -137,8 +137,6 @@ class _PhysicsView:
 class MujocoHardware(LifecycleMixin):
     """Arm + motor + sensors + environment in MuJoCo, advanced to the time asked."""
 
-    tick_time = True  # lives in the loop's tick time: a late period is caught up, not skipped (common.rt)
-
     def __init__(self, arm: ArmParams, sensors: SensorParams, scene: str | Path | None = None,
                  mapping: Mapping | str | Path | None = None, *, seed: int = 0, x0_m: float = 0.0, camera=None):
         mujoco = import_mujoco()

@@ -37,8 +37,6 @@ class SensorParams:
 class SimulatedHardware(LifecycleMixin):
     """Arm + motor + sensors + environment in simulation, advanced to the time asked."""
 
-    tick_time = True  # lives in the loop's tick time: a late period is caught up, not skipped (common.rt)
-
     def __init__(self, arm: ArmParams, sensors: SensorParams, env_model: Model, env_theta, rest_position_m: float,
                  *, seed: int = 0, x0_m: float = 0.0, dt_sub_s: float = 2.5e-4, camera=None):
         arm.validate()
