@@ -23,6 +23,9 @@ class CalibrationTarget:
     x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
     below_axis_m: float = 0.05
     radius_m: float = 0.004
+    # more rows of dots (a grid): with them the master's camera model is a homography (master/homography.py),
+    # which a perspective image needs; the three dots on one line give the flat model only
+    rows_below_axis_m: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)

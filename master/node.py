@@ -75,6 +75,8 @@ class MasterOptions:
     camera_quality: int = 80
     vision: bool = True                     # localise and overlay camera frames off the loop
     vision_worker: str = "process"          # "process" or "thread"
+    frame_shape: tuple = (480, 640)         # the slave's camera frames (rows, columns)
+    camera_target: object = None            # its calibration target (master.vision.CalibrationTarget; None: default)
     wait_for_vision_s: float | None = None  # hold the simulated operator until the camera has set the model up
     console_port: int | None = None         # serve the operator console (0: any free port)
     console_bind: str = "127.0.0.1"
@@ -119,7 +121,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         vw = VisionWorker(vm, mode=opts.vision_worker, recorder=rec, topic=f"teleop/{robot}/overlay",
                           record_every=opts.camera_record_every, quality=opts.camera_quality,
                           want_jpeg=opts.console_port is not None, clock=clock, horizon_s=opts.max_round_trip_s,
-                          log=lambda line: rt.log(f"master {robot}: {line}"))
+                          log=lambda line: rt.log(f"master {robot}: {line}"), frame_shape=opts.frame_shape,
+                          target=opts.camera_target)
     vision_hold = vw is not None and opts.wait_for_vision_s is not None and opts.wait_for_vision_s > 0
     scripted_start_s = operator.p.start_s
     if vision_hold:

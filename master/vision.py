@@ -50,6 +50,8 @@ from common.jpeg import (EMPTY, FAULTS, NOT_JPEG, STALE, TOO_LARGE, TRUNCATED, U
                          FrameError, decode_frame, jpeg_dimensions)
 from common.scene import CalibrationTarget, SceneGeometry
 
+from . import homography as _homography
+
 __all__ = [
     "FAULTS", "EMPTY", "NOT_JPEG", "TRUNCATED", "UNDECODABLE", "WRONG_SIZE", "TOO_LARGE", "STALE",
     "FrameError", "jpeg_dimensions", "decode_frame",
@@ -75,14 +77,23 @@ class Calibration:
     angle_rad: float
     residual_px: float = 0.0
     marker_px: tuple = ()
+    H: tuple | None = None  # plane (x, y, 1) -> image: a perspective camera (master/homography.py); None: flat
 
     def to_px(self, x_m: float, y_m: float = 0.0) -> tuple[float, float]:
         """Axis position x_m (and height y_m) -> image (column, row) in px."""
+        if self.H is not None:
+            u, v = _homography.apply(np.array(self.H), [(x_m, y_m)])[0]
+            return float(u), float(v)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         return self.x0_px + k * (x_m * c + y_m * s), self.row_px + k * (x_m * s - y_m * c)
 
     def to_m(self, u_px: float, v_px: float | None = None) -> float:
         """Image column (and row) -> axis position, m. Without a row the point is taken on the axis."""
+        if self.H is not None:
+            H = np.array(self.H)
+            if v_px is None:
+                return _homography.axis_x_at_column(H, u_px)
+            return _homography.to_plane(np.linalg.inv(H), u_px, v_px)[0]
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         if v_px is None:
             return (u_px - self.x0_px) / (k * c)
@@ -90,6 +101,8 @@ class Calibration:
 
     def world_to_px(self, xy_m) -> np.ndarray:
         """(N, 2) world points (x, y) m -> (N, 2) image points px."""
+        if self.H is not None:
+            return _homography.apply(np.array(self.H), xy_m)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         A = np.array([[k * c, k * s], [k * s, -k * c]])
         return np.asarray(xy_m, dtype=np.float64) @ A.T + (self.x0_px, self.row_px)
@@ -161,8 +174,10 @@ def calibrate(image: np.ndarray, target: CalibrationTarget = CalibrationTarget()
     ``hint`` (the last calibration) limits the search to where the target was,
     which is several times cheaper; without it, or if it fails, the whole
     image is searched. The dots' order along the axis is taken from the image
-    (the camera is not mounted upside down).
+    (the camera is not mounted upside down). A grid target (``rows_below_axis_m``) gives a homography.
     """
+    if target.rows_below_axis_m:
+        return _calibrate_grid(image, target, max_residual_px=max_residual_px)
     if hint is not None:
         found = _calibrate_in(image, target, hint, max_angle_rad, max_residual_px)
         if found is not None:
@@ -232,6 +247,53 @@ def _calibrate_in(image, target, hint, max_angle_rad, max_residual_px) -> Calibr
     P0 = A + d * k * np.array([math.sin(a), -math.cos(a)])
     return Calibration(px_per_m=k, x0_px=float(P0[0]), row_px=float(P0[1]), angle_rad=a, residual_px=res,
                        marker_px=tuple((float(p[0]), float(p[1])) for p in pts))
+
+
+def _calibrate_grid(image: np.ndarray, target, *, max_residual_px: float = 1.0) -> "Calibration | None":
+    """A :class:`Calibration` with the homography from a grid target (master/homography.py), or None."""
+    gray = _gray(image)
+    cands = _dot_candidates(gray, 0, 0)
+    world = _homography.grid_points(target)
+    n_cols = len(target.x_m)
+    n_rows = len(world) // n_cols
+    n = len(world)
+    if len(cands) < n:
+        return None
+    if len(cands) > _homography.MAX_CANDIDATES:  # the target's dots share a radius
+        med = float(np.median([c[2] for c in cands]))
+        cands = sorted(cands, key=lambda c: abs(c[2] - med))[:_homography.MAX_CANDIDATES]
+    best = None
+    for combo in combinations(cands, n):
+        radii = [c[2] for c in combo]
+        if max(radii) > 1.6 * min(radii):
+            continue
+        ordered = _homography.order_grid(combo, n_rows, n_cols)
+        if ordered is None:
+            continue
+        H, res = _homography.fit(world, np.array([(c[0], c[1]) for c in ordered]))
+        if H is None or res > 3.0 * max_residual_px:
+            continue
+        if best is None or res < best[0]:
+            best = (res, ordered)
+    if best is None:
+        return None
+    refined = []
+    for u, v, r in best[1]:
+        c = _refine_centre(gray, u, v, r)
+        if c is None:
+            return None
+        refined.append(c)
+    pts = np.array(refined)
+    H, res = _homography.fit(world, pts)
+    if H is None or res > max_residual_px:
+        return None
+    xs = sorted(target.x_m)
+    u0, v0, k, a = _homography.local_frame(H, 0.5 * (xs[0] + xs[-1]))
+    if not (math.isfinite(k) and k > 0 and abs(a) < 0.5 * math.pi):
+        return None  # +x must run left to right in the image (the camera is not mounted upside down)
+    x0_px, row_px = (float(c) for c in _homography.apply(H, [(0.0, 0.0)])[0])
+    return Calibration(px_per_m=k, x0_px=x0_px, row_px=row_px, angle_rad=a, residual_px=res,
+                       marker_px=tuple((float(p[0]), float(p[1])) for p in pts), H=tuple(map(tuple, H)))
 
 
 class Calibrator:
@@ -305,6 +367,8 @@ def _strip(image: np.ndarray, calib: Calibration, y_lo_m: float, y_hi_m: float):
 
     Returns (strip (rows, cols, 3) float32, x of column 0 (m), first valid column, end valid column).
     """
+    if calib.H is not None:
+        return _homography.strip(image, calib, y_lo_m, y_hi_m)
     H, W = image.shape[:2]
     k = calib.px_per_m
     c, s = math.cos(calib.angle_rad), math.sin(calib.angle_rad)

@@ -47,7 +47,7 @@ from slave.servo import SlaveController
 
 
 def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
-                 topic: str) -> None:
+                 topic: str, make_camera=None) -> None:
     """The camera process: render, encode, hand the wire message to the slave.
 
     Runs in its own process (own GIL): rendering a 640x480 frame and encoding
@@ -63,7 +63,8 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
     rec = None
     if record_path:
         rec = Recorder(record_path, node="slave-camera", clock="monotonic")
-    cam = SimCamera(fps=rate_hz, seed=seed)
+    # the back-end's camera (built here, in the child): the built-in renderer, or MuJoCo's for the mujoco back-end
+    cam = make_camera() if make_camera is not None else SimCamera(fps=rate_hz, seed=seed)
     period = 1.0 / rate_hz
     next_t = time.monotonic()
     seq = 0
@@ -91,13 +92,15 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
 class _Camera:
     """The simulated camera in a child process, and the thread that publishes its frames."""
 
-    def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80):
+    def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80,
+                 make_camera=None):
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         self.shared = ctx.Array("d", 5, lock=False)
         self._stop = ctx.Event()
         self._rx, tx = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_camera_main, name="slave-camera", daemon=True,
-                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic))
+                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic,
+                                      make_camera))
         self.proc.start()
         tx.close()
         self.sent = 0
@@ -153,6 +156,7 @@ class SlaveOptions:
     spin_s: float = 0.00025
     catch_up: bool = False           # a back-end in tick time (simulated) has late periods caught up, not skipped
     frames_hz: float = 0.0           # camera frames from the simulator view (0: off)
+    make_camera: object = None       # picklable () -> camera, built in the camera child; None: the built-in one
     record_dir: Path | None = None   # with ``rec``: the npz and stats go here at exit
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
@@ -199,7 +203,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         if opts.frames_hz > 0:
             frames = stack.enter_context(_Camera(opts.frames_hz, opts.seed, str(Path(opts.record_dir) /
                                                                               "slave_camera.mcap")
-                                                 if rec is not None else None, wire.key(robot, "frame")))
+                                                 if rec is not None else None, wire.key(robot, "frame"),
+                                                 make_camera=opts.make_camera))
             frames.publish_with(publisher(session, wire.key(robot, "frame"), channel="frame"))
         hw.configure()
         stack.callback(hw.close)

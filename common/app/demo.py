@@ -45,7 +45,7 @@ import sys
 import time
 from pathlib import Path
 
-from common.app import scenario as scenario_mod
+from common.app import build, scenario as scenario_mod
 from master.virtual_model import CORRECTIONS
 
 
@@ -72,6 +72,7 @@ def add_arguments(p) -> None:
     p.add_argument("--no-console", action="store_true", help="no operator console")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    build.add_hardware_arguments(p)
     p.add_argument("--report-only", action="store_true",
                    help="start nothing: write the report from the recording already in OUT/recording (e.g. a "
                         "docker compose run); the delay is read from netem's stats there")
@@ -178,7 +179,8 @@ def console_port(want: int, bind: str = "127.0.0.1") -> int:
 def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, robot: str = "r1",
                 correction: str | None = None, seed: int | None = None, ports: tuple[int, int] | None = None,
                 netem_set: list[str] = (), state_rate: float | None = None, progress=None, frames_hz: float = 0.0,
-                console: int | None = None, console_bind: str | None = None, on_master_up=None) -> dict:
+                console: int | None = None, console_bind: str | None = None, on_master_up=None,
+                slave_args: list[str] = ()) -> dict:
     """Run slave, netem and master until the master ends; returns {role: returncode}.
 
     ``frames_hz`` > 0: the slave publishes camera frames and the master holds
@@ -202,7 +204,8 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
     try:
         nodes["slave"] = Node("slave", common + sc_args + ["--listen", ep_a, "--record", str(rec), "--duration", backstop]
                               + (["--state-rate", f"{state_rate:g}"] if state_rate else [])
-                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []), logs / "slave.log")
+                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []) + list(slave_args),
+                              logs / "slave.log")
         if not nodes["slave"].wait_for_line("running", 30):
             raise RuntimeError(f"the slave did not start; see {logs / 'slave.log'}")
         netem_args = ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
@@ -221,7 +224,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
             margs += ["--no-vision"]
         if console is not None:
             margs += ["--console", str(console)] + (["--console-bind", console_bind] if console_bind else [])
-        nodes["master"] = Node("master", margs, logs / "master.log")
+        nodes["master"] = Node("master", margs + list(slave_args), logs / "master.log")  # the site's back-end too
         m = nodes["master"]
         if on_master_up is not None:
             if not m.wait_for_line("running", 30):
@@ -465,7 +468,7 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
-                            on_master_up=master_up)
+                            on_master_up=master_up, slave_args=build.hardware_args(args))
     except RuntimeError as e:
         print(f"\nteleop demo: error: {e}", file=sys.stderr)
         return 1

@@ -117,10 +117,11 @@ def slave_arguments(p) -> None:
                    help="publish camera frames of the simulated side-view camera at HZ on teleop/<robot>/frame "
                         "(0: off, the default); rendered and encoded in a child process, recorded (with --record) "
                         "to DIR/slave_camera.mcap")
+    build.add_hardware_arguments(p)
 
 
 def _slave_overrides(args) -> dict:
-    o: dict = {}
+    o: dict = build.hardware_overrides(args)
     if args.hidden:
         o["environment.hidden"] = list(args.hidden)
     if args.seed is not None:
@@ -174,7 +175,8 @@ def slave_run(args) -> int:
         robot=robot, scenario=sc.name, seed=sc.seed, dt_s=sc.dt_s, state_rate_hz=sc.link.state_rate_hz,
         watchdog_s=sc.slave.watchdog_s, sals_window=sc.sals.window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=backend.catch_up,
-        frames_hz=args.frames, record_dir=record_dir, record_chunk_s=args.record_chunk_s,
+        frames_hz=args.frames, make_camera=build.camera_factory(sc, args.frames) if args.frames > 0 else None,
+        record_dir=record_dir, record_chunk_s=args.record_chunk_s,
         stats_path=_stats_path(args))
     return slave_node.serve(backend.hw, slave, conf, opts, rec=rec, view=backend.view)
 
@@ -218,10 +220,11 @@ def master_arguments(p) -> None:
                    help="the longest round trip the master can answer (default: the scenario's "
                         "link.max_round_trip_s, 200 s): the tables of commands sent, of the model's history and of "
                         "the camera's prediction history hold S s each, so memory is S x their rates")
+    build.add_hardware_arguments(p)  # the slave site's back-end: what its camera sends
 
 
 def _master_overrides(args) -> dict:
-    o: dict = {}
+    o: dict = build.hardware_overrides(args)  # the slave site's back-end: its camera's frame size and target
     if args.correction is not None:
         o["correction"] = args.correction
     if args.seed is not None:
@@ -255,8 +258,9 @@ def master_run(args) -> int:
     conf = config_from_args(args, default_connect=[MASTER_DEFAULT_CONNECT])
     record_dir, rec = open_recording(args, "master", metadata={"robot": robot, "scenario": sc.name,
                                                                   "correction": sc.correction})
+    frame_shape, target = build.master_view(sc)
     opts = master_node.MasterOptions(
-        robot=robot, scenario=sc.name, correction=sc.correction, seed=sc.seed, dt_s=sc.dt_s,
+        frame_shape=frame_shape, camera_target=target, robot=robot, scenario=sc.name, correction=sc.correction, seed=sc.seed, dt_s=sc.dt_s,
         cmd_rate_hz=sc.link.cmd_rate_hz, delay_s=sc.link.delay_s, max_round_trip_s=sc.link.max_round_trip_s,
         apriori_rest_m=sc.apriori.rest_position_m, camera_record_every=sc.camera.record_every,
         camera_quality=sc.camera.quality, vision=not args.no_vision, vision_worker=args.vision_worker,
