@@ -10,7 +10,11 @@ Imperative shell. Three things live here:
   ``--scout`` is given or the file switches it on: with it on, two peers on
   one machine find each other by themselves, and a master and a slave that
   are meant to talk only through ``teleop netem`` would bypass it. Nodes
-  therefore meet through explicit endpoints only.
+  therefore meet through explicit endpoints only. **A node listens only where
+  told** (``--listen`` or the file's ``listen.endpoints``; Zenoh's own default
+  is every interface on a random port) and **gossip is off** unless
+  ``--scout`` or the file switches it on: with gossip, a session connected
+  only to the slave was told the master's locators and connected to it.
 * :class:`Inbox`: what a subscriber callback does. Zenoh runs callbacks on
   its own threads; they must be short, so a callback only stamps the arrival
   time and appends ``(t_rx, key, bytes)`` to a bounded deque, which the
@@ -60,8 +64,9 @@ def add_zenoh_arguments(p, *, prefix: str = "", what: str = "", defaults: str = 
                        help="Zenoh JSON5 configuration file, passed through (TLS, access control, ...); "
                             "--connect/--listen/--mode given as flags override it")
         p.add_argument("--scout", action="store_true",
-                       help="enable Zenoh multicast scouting (off by default: nodes meet only through explicit "
-                            "endpoints, so nothing can bypass teleop netem)")
+                       help="enable Zenoh multicast scouting and gossip (both off by default: nodes meet only "
+                            "through explicit endpoints, so nothing can bypass teleop netem, and a node listens "
+                            "only on --listen endpoints)")
 
 
 def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode: str | None = None,
@@ -77,12 +82,25 @@ def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    elif _unchosen(conf, "listen/endpoints"):  # Zenoh's default would listen on every interface (issue 13, 4)
+        conf.insert_json5("listen/endpoints", "[]")
     if scout:
         conf.insert_json5("scouting/multicast/enabled", "true")
     elif json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if not scout and json.loads(conf.get_json("scouting/gossip/enabled")) is None:
+        # gossip on, a peer that connected only to the slave learnt the master's locators and was connected to it
+        conf.insert_json5("scouting/gossip/enabled", "false")
     _deepen_real_time_queue(conf)
     return conf
+
+
+def _unchosen(conf: zenoh.Config, path: str) -> bool:
+    """True when ``path`` still holds Zenoh's default (neither a flag nor the file chose it)."""
+    try:
+        return conf.get_json(path) == zenoh.Config().get_json(path)
+    except Exception:  # pragma: no cover - a Zenoh without this setting
+        return False
 
 
 #: batches the REAL_TIME transmission queue holds (Zenoh's default: 2). cmd and state are express (one message

@@ -714,7 +714,7 @@ def test_a_command_oscillating_faster_than_the_rate_limit_never_drives_the_arm_f
 def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_model_backwards_in_time(tmp_path):
     import threading
 
-    pa, pb = free_ports(2)
+    pa, pb, pc = free_ports(3)
     robot = robot_id("dr")
     shaping = ["--delay", "0.05", "--duplicate", "0.2", "--reorder", "0.2", "--seed", "5"]
     replays: list = []
@@ -724,7 +724,9 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
         slave.wait_for("running")
         tap = Tap(robot, connect=[ep(pa)])
         ns.append(tap)
-        netem = _netem(tmp_path, robot, pa, pb, *shaping)
+        # netem listens on the slave's network too (pc, opened deliberately: nodes no longer gossip, so a session
+        # that connected to the slave alone would never hear netem's commands)
+        netem = _netem(tmp_path, robot, pa, pb, *shaping, "--slave-listen", ep(pc))
         ns.append(netem)
         # states go nowhere (counted as cut) until the master is there to hear them: every count compares
         netem.control("cut s2m")
@@ -733,7 +735,7 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
         ns.append(master)
         # the replay attacker: on the slave's network, it captures the commands netem delivers and publishes
         # each again, byte for byte, 0.3 s later
-        attacker = Tap(robot, connect=[ep(pa)], channels=())
+        attacker = Tap(robot, connect=[ep(pa), ep(pc)], channels=())
         ns.append(attacker)
         captured: list = []
         seen: set = set()

@@ -233,7 +233,7 @@ def _loop_windows(node) -> list[tuple[float, int]]:
 
 
 def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counted_and_no_node_falters(tmp_path):
-    pa, pb = free_ports(2)
+    pa, pb, pc, pm = free_ports(4)
     robot = robot_id("fz")
     target = {k: int(N_TOTAL * SHARE[k]) + 1 for k in SHARE}
     sent: dict[tuple[str, str], int] = Counter()   # (path, key) -> payloads sent; path "direct" or "netem"
@@ -244,18 +244,22 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
         ns.append(slave)
         slave.wait_for("running")
         netem = Node("netem", ["--robot", robot, "--slave-connect", ep(pa), "--master-listen", ep(pb),
+                               "--slave-listen", ep(pc),
                                "--status-every", "1", "--stats", str(tmp_path / "netem.json")], tmp_path)
         ns.append(netem)
         netem.wait_for("running")
-        master = Node("master", ["--robot", robot, "--connect", ep(pb), "--status-every", "1", "--stats",
+        # nodes do not gossip: the fuzzing sessions reach netem's slave side (pc) and the master (pm) only where
+        # those listen, opened here deliberately
+        master = Node("master", ["--robot", robot, "--connect", ep(pb), "--listen", ep(pm), "--status-every", "1",
+                                 "--stats",
                                  str(tmp_path / "master.json")], tmp_path)
         ns.append(master)
         t_gen = time.monotonic()
         payloads, skipped_valid = corpus(target)  # drawn while the nodes come up
         t_gen = time.monotonic() - t_gen
-        fz_s = Tap(robot, connect=[ep(pa)], channels=("state",))   # on the slave's network (and watching it)
+        fz_s = Tap(robot, connect=[ep(pa), ep(pc)], channels=("state",))   # on the slave's network (and watching it)
         ns.append(fz_s)
-        fz_m = Tap(robot, connect=[ep(pb)], channels=())           # on the master's network
+        fz_m = Tap(robot, connect=[ep(pb), ep(pm)], channels=())           # on the master's network
         ns.append(fz_m)
         block = zenoh.CongestionControl.BLOCK
         # the slave's keys straight from the slave's network or through netem from the master's, and the other way
