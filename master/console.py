@@ -27,15 +27,19 @@ Threads, and what each may touch:
   diagnosis thread (``master.live_diagnosis``) reads :meth:`diagnosis_data`
   and delivers :meth:`on_diagnosis`.
 
-Only 127.0.0.1 unless ``bind`` says otherwise (``--console-bind``); there is
-no authentication, so bind elsewhere only on a trusted network. Requests
-that change something must be JSON POSTs from the page's own origin.
+Only 127.0.0.1 unless ``bind`` says otherwise (``--console-bind``). Beyond
+loopback every request needs the console's token and a ``Host`` on the
+allow-list (``--console-allow-host``); SSE and MJPEG streams and connections
+are capped and every connection has an idle timeout: ``master.console_guard``.
+Requests that change something must be JSON POSTs from an allowed origin.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -44,6 +48,7 @@ from pathlib import Path
 
 from common import terms as T
 
+from .console_guard import IDLE_TIMEOUT_S, ConsoleGuard
 from .vision import PredictionHistory
 
 __all__ = ["Console", "DrivenOperator", "STATIC_DIR"]
@@ -173,7 +178,8 @@ class Console:
 
     def __init__(self, port: int, *, bind: str = "127.0.0.1", info: dict | None = None, master=None,
                  operator=None, loop=None, liveliness=None, vision=None, log=None, window_s: float = 20.0,
-                 history_s: float = 180.0, diag_window_s: float = 60.0, loop_summary=None):
+                 history_s: float = 180.0, diag_window_s: float = 60.0, loop_summary=None, allow_hosts=(),
+                 token: str | None = None, guard_env=None, idle_timeout_s: float = IDLE_TIMEOUT_S):
         self.info = dict(info or {})
         self.master = master
         self.operator = operator
@@ -224,23 +230,44 @@ class Console:
         self.drive_requests = 0
         self._closing = False
         self._bind = bind
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.guard = None  # set once the port is known
         family = __import__("socket").AF_INET6 if ":" in bind else __import__("socket").AF_INET
         handler = _make_handler(self)
+
+        console = self
 
         class _Server(ThreadingHTTPServer):
             address_family = family
             daemon_threads = True
             allow_reuse_address = True
+            request_queue_size = 64  # listen backlog: a burst of connections is accepted (and capped) at once
+
+            def process_request(self, request, client_address):  # one thread per connection, capped
+                if console.guard is None or not console.guard.open_connection():
+                    self.shutdown_request(request)
+                    return
+                try:
+                    super().process_request(request, client_address)
+                except Exception:
+                    console.guard.close_connection()
+                    raise
+
+            def process_request_thread(self, request, client_address):
+                try:
+                    super().process_request_thread(request, client_address)
+                finally:
+                    console.guard.close_connection()
 
         self.server = _Server((bind, int(port)), handler)
         self.port = self.server.server_address[1]
         host = f"[{bind}]" if ":" in bind else bind
-        self.url = f"http://{host}:{self.port}/"
-        self._allowed_hosts = None
-        if is_loopback(bind):
-            self._allowed_hosts = {f"{h}:{self.port}" for h in ("127.0.0.1", "localhost", "[::1]")}
-            if bind.startswith("127."):
-                self._allowed_hosts.add(f"{bind}:{self.port}")
+        try:
+            self.guard = ConsoleGuard(bind, self.port, allow_hosts=allow_hosts, token=token, env=guard_env)
+        except ValueError:
+            self.server.server_close()
+            raise
+        self.url = self.guard.url(f"http://{host}:{self.port}/")
         self._threads = [threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.25},
                                           name="console-http", daemon=True),
                          threading.Thread(target=self._pump, name="console-pump", daemon=True)]
@@ -502,7 +529,7 @@ class Console:
         return 200, {"target_m": op.target_m, "mode": op.mode}
 
     def host_ok(self, host: str | None) -> bool:
-        return self._allowed_hosts is None or (host or "") in self._allowed_hosts
+        return self.guard.host_ok(host)
 
 
 def _finite(obj):
@@ -556,6 +583,7 @@ def _make_handler(console: Console):
     class Handler(BaseHTTPRequestHandler):
         server_version = "teleop-console"
         protocol_version = "HTTP/1.1"
+        timeout = console.idle_timeout_s  # on the socket: an idle (or unread) connection frees its thread
 
         def log_message(self, fmt, *args):  # no per-request lines on the node's stderr
             pass
@@ -573,13 +601,24 @@ def _make_handler(console: Console):
             if self.command != "HEAD":
                 self.wfile.write(body)
 
+        def _peer_gone(self) -> bool:
+            """The client closed its end (a stream's reader that went away): its thread can end."""
+            try:
+                if not select.select([self.connection], [], [], 0)[0]:
+                    return False
+                return self.connection.recv(1, socket.MSG_PEEK) == b""
+            except OSError:
+                return True
+
         def _json(self, code: int, obj) -> None:
             self._send(code, json.dumps(obj, allow_nan=False, default=str).encode(), "application/json")
 
         def _guard(self) -> bool:
             console.requests_served += 1
-            if not console.host_ok(self.headers.get("Host")):
-                self._send(421, b"unexpected Host header\n", "text/plain")
+            refused = console.guard.check(self.headers, self.path)
+            if refused is not None:
+                self.close_connection = True
+                self._send(refused[0], refused[1], "text/plain")
                 return False
             return True
 
@@ -617,9 +656,23 @@ def _make_handler(console: Console):
             p = static.get(name)
             if p is None:
                 return self._send(404, b"not found\n", "text/plain")
-            self._send(200, p.read_bytes(), _CONTENT_TYPES.get(p.suffix, "application/octet-stream"))
+            body = p.read_bytes()
+            if name == "index.html" and console.guard.token is not None:  # its own assets need the token too
+                q = f"?token={console.guard.token}".encode()
+                body = body.replace(b'/static/console.css"', b'/static/console.css' + q + b'"').replace(
+                    b'/static/console.js"', b'/static/console.js' + q + b'"')
+            self._send(200, body, _CONTENT_TYPES.get(p.suffix, "application/octet-stream"))
 
         def _events(self):
+            if not console.guard.open_stream("sse"):
+                self.close_connection = True
+                return self._send(503, b"too many event streams\n", "text/plain", {"Retry-After": "5"})
+            try:
+                self._events_stream()
+            finally:
+                console.guard.close_stream("sse")
+
+        def _events_stream(self):
             self.send_response(200)
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-store")
@@ -635,12 +688,12 @@ def _make_handler(console: Console):
                 while not console._closing:
                     with console._out_cond:
                         console._out_cond.wait_for(lambda: console._out_seq != last or console._closing,
-                                                   timeout=10.0)
+                                                   timeout=min(10.0, console.idle_timeout_s))
                         pending = [d for (s, d) in console._out if s > last]
                         if console._out_seq != last and console._out and console._out[0][0] > last + 1:
                             pending = [console.init_message()] + pending  # fell behind: resend the history
                         last = console._out_seq
-                    if console._closing:
+                    if console._closing or (not pending and self._peer_gone()):
                         return
                     self.wfile.write(b"".join(pending) if pending else b": keep-alive\n\n")
                     self.wfile.flush()
@@ -650,6 +703,15 @@ def _make_handler(console: Console):
                 console.clients_sse -= 1
 
         def _mjpeg(self):
+            if not console.guard.open_stream("mjpeg"):
+                self.close_connection = True
+                return self._send(503, b"too many frame streams\n", "text/plain", {"Retry-After": "5"})
+            try:
+                self._mjpeg_stream()
+            finally:
+                console.guard.close_stream("mjpeg")
+
+        def _mjpeg_stream(self):
             self.send_response(200)
             self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=teleopframe")
             self.send_header("Cache-Control", "no-store")
@@ -663,9 +725,11 @@ def _make_handler(console: Console):
                     with console._frame_cond:
                         console._frame_cond.wait_for(
                             lambda: console._closing or (console._frame is not None and console._frame[0] != last),
-                            timeout=10.0)
+                            timeout=min(10.0, console.idle_timeout_s))
                         f = console._frame
                     if console._closing:
+                        return
+                    if (f is None or f[0] == last) and self._peer_gone():  # no frame to send: is anyone there?
                         return
                     if f is None or f[0] == last:
                         continue
@@ -682,8 +746,8 @@ def _make_handler(console: Console):
         def do_POST(self):
             if not self._guard():
                 return
-            origin = self.headers.get("Origin")
-            if origin is not None and origin != f"http://{self.headers.get('Host', '')}":
+            if not console.guard.origin_ok(self.headers.get("Origin")):  # the allow-list, not the request's Host
+                console.guard.refused["origin"] += 1
                 return self._json(403, {"error": "cross-origin request refused"})
             if (self.headers.get("Content-Type") or "").split(";")[0].strip() != "application/json":
                 return self._json(415, {"error": "send application/json"})

@@ -75,8 +75,12 @@ def add_arguments(p) -> None:
     p.add_argument("--console", type=int, metavar="PORT",
                    help="serve the operator console on http://127.0.0.1:PORT/ (0: any free port)")
     p.add_argument("--console-bind", metavar="ADDR", default="127.0.0.1",
-                   help="address the console listens on (default 127.0.0.1, this machine only; the console has "
-                        "no authentication: bind elsewhere only on a trusted network)")
+                   help="address the console listens on (default 127.0.0.1, this machine only). Beyond loopback "
+                        "every request needs the console's token ($TELEOP_CONSOLE_TOKEN, or one made at start; the "
+                        "URL printed at start carries it) and a Host named by --console-allow-host")
+    p.add_argument("--console-allow-host", action="append", default=[], metavar="NAME[:PORT]",
+                   help="a host name (or address) the console is reached by, besides its bind address "
+                        "(repeatable; needed with --console-bind 0.0.0.0): any other Host header is refused")
     p.add_argument("--diagnose-every", type=float, default=5.0, metavar="S",
                    help="with --console: run the diagnosis every S s (default 5; 0: never)")
     p.add_argument("--diagnose-window", type=float, default=60.0, metavar="S",
@@ -160,8 +164,14 @@ def run(args) -> int:
             try:
                 console = Console(port, bind=args.console_bind, master=master, operator=operator, loop=loop,
                                   vision=vw, log=rt.log, diag_window_s=args.diagnose_window,
-                                  loop_summary=loop.summary, info=info)
+                                  loop_summary=loop.summary, info=info,
+                                  allow_hosts=getattr(args, "console_allow_host", ()))
                 break
+            except ValueError as e:  # a bind or allow-list the guard refuses (master.console_guard)
+                print(f"teleop master: error: {e}", file=sys.stderr)
+                if rec is not None:
+                    rec.close()
+                return 2
             except OSError as e:
                 if port != 0 and e.errno == errno.EADDRINUSE:
                     rt.log(f"master {robot}: console: port {port} is taken; serving on a free port instead")

@@ -15,9 +15,13 @@ const fmt = (v, d = 2) => (v === null || v === undefined || !isFinite(v)) ? "–
 const mm = (v, d = 2) => (v === null || v === undefined) ? "–" : fmt(v * 1e3, d) + " mm";
 const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c]));
 
+// the console's token (beyond loopback): from the URL the master printed; sent on every request
+const TOKEN = new URLSearchParams(location.search).get("token");
+const withToken = (path) => TOKEN ? path + (path.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(TOKEN) : path;
+
 // ------------------------------------------------------------------ telemetry
 function connect() {
-  const es = new EventSource("/events");
+  const es = new EventSource(withToken("/events"));
   es.addEventListener("init", (e) => onInit(JSON.parse(e.data)));
   es.addEventListener("snap", (e) => onSnap(JSON.parse(e.data)));
   es.onopen = () => setConn(true);
@@ -347,7 +351,9 @@ function renderModelLog() {
 }
 
 async function post(path, body) {
-  const r = await fetch(path, {method: "POST", headers: {"Content-Type": "application/json"}, body: JSON.stringify(body)});
+  const headers = {"Content-Type": "application/json"};
+  if (TOKEN) headers["X-Teleop-Token"] = TOKEN;
+  const r = await fetch(path, {method: "POST", headers, body: JSON.stringify(body)});
   return r.json();
 }
 
@@ -389,8 +395,8 @@ $("drive-slider").oninput = () => sendDrive(true);
 // ------------------------------------------------------------------ frames
 function startFrames() {
   const img = $("frame");
-  img.onerror = () => setTimeout(() => { img.src = "/frames.mjpg?" + Date.now(); }, 2000);
-  img.src = "/frames.mjpg";
+  img.onerror = () => setTimeout(() => { img.src = withToken("/frames.mjpg?" + Date.now()); }, 2000);
+  img.src = withToken("/frames.mjpg");
 }
 
 window.addEventListener("load", () => { startFrames(); });
