@@ -445,6 +445,10 @@ def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, wh
     from . import wire
 
     try:
+        if type(payload) is not bytes and hasattr(payload, "nbytes") and not isinstance(payload, memoryview):
+            # an Inbox's Oversize: a payload over its key's limit, never copied (issue 13, item 9)
+            raise wire.WireError(wire.OVERSIZE, f"{kind} payload {payload.nbytes} B > "
+                                                f"{wire.MAX_PAYLOAD_BYTES[kind]} B (not copied)")
         return wire.decode(payload, kind)
     except wire.WireError as e:
         line = rejects.record(key, e, t_s)

@@ -41,6 +41,7 @@ __all__ = [
     "config_from_args",
     "make_config",
     "Inbox",
+    "Oversize",
     "LivelinessWatch",
     "publisher",
 ]
@@ -92,7 +93,14 @@ def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode
         # gossip on, a peer that connected only to the slave learnt the master's locators and was connected to it
         conf.insert_json5("scouting/gossip/enabled", "false")
     _deepen_real_time_queue(conf)
+    if _unchosen(conf, "transport/link/rx/max_message_size"):  # Zenoh's default: 1 GiB reassembled per message
+        conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     return conf
+
+
+#: the largest message a session reassembles (Zenoh's default: 1 GiB): twice the largest valid payload (a frame,
+#: ``wire.MAX_PAYLOAD_BYTES["frame"]``, 2.06 MiB); a larger one is dropped by Zenoh before any of it reaches Python
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024
 
 
 def _unchosen(conf: zenoh.Config, path: str) -> bool:
@@ -139,6 +147,18 @@ def describe(conf: zenoh.Config) -> str:
             f"listen={g('listen/endpoints') or []} multicast={g('scouting/multicast/enabled')}")
 
 
+class Oversize:
+    """Stands for a payload an :class:`Inbox` refused to copy: only its length."""
+
+    __slots__ = ("nbytes",)
+
+    def __init__(self, nbytes: int):
+        self.nbytes = int(nbytes)
+
+    def __len__(self) -> int:
+        return self.nbytes
+
+
 class Inbox:
     """Bounded, thread-safe mailbox: Zenoh threads put, the loop drains.
 
@@ -147,8 +167,13 @@ class Inbox:
     loop clock, so arrival times and tick times compare).
     """
 
-    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004):
+    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004, limits=None):
         self.q: deque = deque()
+        # {channel (a key's last segment): most bytes}: a payload over its limit is not copied out of Zenoh (its
+        # length is read without a copy); an :class:`Oversize` of its length is queued instead, for the loop to
+        # count as refused (issue 13, item 9)
+        self.limits = dict(limits) if limits else None
+        self.oversize = 0
         self.budget_s = float(budget_s)  # longest a drain goes on (the caller's processing included); 0: no limit
         self.budget_hits = 0  # drains that stopped on the budget with messages left
         self.event = event  # a threading.Event set on every arrival (netem's loop waits on it)
@@ -165,7 +190,18 @@ class Inbox:
             except IndexError:  # pragma: no cover - drained meanwhile
                 pass
             self.dropped += 1
-        q.append((self.clock(), str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        payload = sample.payload
+        if self.limits is not None:
+            n = len(payload)  # ZBytes.__len__: no copy
+            if n > self.limits.get(key.rsplit("/", 1)[-1], n):
+                q.append((self.clock(), key, Oversize(n)))
+                self.oversize += 1
+                self.received += 1
+                if self.event is not None:
+                    self.event.set()
+                return
+        q.append((self.clock(), key, payload.to_bytes()))
         self.received += 1
         if self.event is not None:
             self.event.set()

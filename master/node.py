@@ -135,7 +135,7 @@ def run(args) -> int:
     rejects = wire.RejectCounter()
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock)
+    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     vm = master.vm
     link = master.link
     t = 0.0

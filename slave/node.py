@@ -199,7 +199,7 @@ def run(args) -> int:
     counts = {"cmd_rx": 0, "model_rx": 0, "model_refused": 0, "states_sent": 0, "params_sent": 0, "master_restarts": 0,
               "frames_sent": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock)
+    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     state_period = 1.0 / sc.link.state_rate_hz
     phys = getattr(hw, "physics", None)
     frames = None

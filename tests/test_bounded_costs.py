@@ -1,0 +1,110 @@
+"""Bounded costs (issue 13, items 9 and 10) on real nodes over loopback Zenoh.
+
+Item 9: a payload over its key's limit used to be copied in full (``to_bytes``
+in the subscriber callback, holding the interpreter lock) before the size
+check: three 256 MB ``cmd`` payloads stalled the slave's servo 160-285 ms each
+and the simulated drive's watchdog braked three times; netem kept every byte
+it was offered; a 2 MiB frame of empty arrays stalled the master's loop with
+``--vision-worker thread``.
+Item 10: a model change cost the servo thread 16.8 ms (8 terms): 50 changes a
+second made the slave miss a third of its periods.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from common import wire
+from faults_util import BareLoop, Commander, Node, Tap, ep, free_ports, measured, nodes, robot_id, rss_mib, wait_until
+from nodes_util import ROOT, read_json
+
+zenoh = pytest.importorskip("zenoh")
+
+pytestmark = pytest.mark.network
+
+
+PUT_BIG = r"""
+import sys, time, zenoh
+sys.path.insert(0, ".")
+from common.zenoh_util import make_config
+with zenoh.open(make_config(connect=[sys.argv[1]])) as s:
+    pub = s.declare_publisher(sys.argv[2], congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(1.0)
+    print("connected", flush=True)
+    for line in sys.stdin:
+        pub.put(bytes(int(line)))
+        print("sent", flush=True)
+"""
+
+
+class _Killable:
+    def __init__(self, proc):
+        self.proc = proc
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+
+
+def _still(t):
+    return 0.02, 0.0
+
+
+def test_three_256_mb_commands_do_not_stall_the_servo_and_are_refused_as_oversize(tmp_path):
+    (pa,) = free_ports(1)
+    robot = robot_id("big")
+    with nodes() as ns:
+        slave = Node("slave", ["--robot", robot, "--listen", ep(pa), "--status-every", "0", "--stats",
+                               str(tmp_path / "slave.json")], tmp_path)
+        ns.append(slave)
+        slave.wait_for("running")
+        tap = Tap(robot, connect=[ep(pa)])
+        ns.append(tap)
+        cmdr = Commander(tap.session, robot, _still)
+        ns.append(cmdr)
+        assert wait_until(lambda: (m := tap.last()) is not None and m["watchdog"] == "ok", 30.0)
+        bare = BareLoop(tmp_path / "bare.json")
+        ns.append(bare)
+        time.sleep(0.5)
+        slave.signal(signal.SIGUSR1)
+        bare.reset()
+        time.sleep(0.3)
+        # the attacker in a process of its own (a put of 256 MB holds the test's interpreter, and so its Commander)
+        attacker = subprocess.Popen([sys.executable, "-c", PUT_BIG, ep(pa), wire.key(robot, "cmd")], cwd=ROOT,
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        ns.append(_Killable(attacker))
+        assert attacker.stdout.readline().strip() == "connected"
+        rss = []
+        for size in (256 * 1024 * 1024, 3 * 1024 * 1024):  # over Zenoh's message limit; under it, over cmd's
+            for _ in range(3):
+                attacker.stdin.write(f"{size}\n")
+                attacker.stdin.flush()
+                assert attacker.stdout.readline().strip() == "sent"
+                time.sleep(1.0)
+                rss.append(rss_mib(slave.pid))
+        time.sleep(0.5)
+        states = tap.of()
+        b = bare.stop()
+        assert slave.alive(), slave.text()[-2000:]
+        cmdr.stop()
+        assert slave.interrupt() == 0
+    st = read_json(tmp_path / "slave.json")
+    loop = st["loop"]
+    measured("256MB-cmd", slave_loop=loop, bare_loop=b, drive_trips=st["drive_trips"], rejected=st["rejected"],
+             watchdog_trips=st["watchdog_trips"], slave_rss_mib=rss)
+    # the 256 MB ones never reach Python (Zenoh drops a message over MAX_MESSAGE_BYTES while reassembling it); the
+    # 3 MiB ones are refused by the inbox from their length, uncopied, and counted
+    assert st["rejected"]["by_fault"].get("oversize", 0) == 3, st["rejected"]
+    assert max(rss) < rss[0] + 50, rss
+    assert states[-1][1]["watchdog"] == "ok"  # still tracking the master's commands
+    # the servo's worst lateness: what the machine's load alone does to the bare loop beside it, plus 20 ms (the
+    # drive's watchdog is 50 ms; each payload used to cost 160-285 ms). Drive trips are reported, not asserted: on
+    # this shared machine the bare loop alone stalls past the drive's 50 ms now and then
+    assert loop["max_ms"] <= b["max_ms"] + 20.0, (loop, b)
