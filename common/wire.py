@@ -183,6 +183,12 @@ MAX_PAYLOAD_BYTES = {
 }
 KINDS = tuple(MAX_PAYLOAD_BYTES)
 
+# Containers (arrays and maps) one message may hold: the richest valid message (params) has one map and four
+# arrays. Without a count, 2 MiB of nested empty arrays (each one byte) unpacked into two million lists in one
+# call holding the interpreter lock: 1.4 s of the master's loop with the vision worker in a thread (issue 13, 9).
+MAX_CONTAINERS = 64
+_COUNT_CONTAINERS_ABOVE = 4096  # bytes: a smaller payload holds at most this many (0.3 ms); not worth 3 us a call
+
 # Unpack limits. The payload size already bounds strings and binaries, but an
 # array or map header makes the unpacker pre-allocate its claimed length, and
 # containers nest up to the unpacker's stack depth: without a tight
@@ -522,6 +528,16 @@ def decode(payload: bytes | bytearray | memoryview, expected_kind: str) -> dict:
         raise WireError(UNDECODABLE, f"{expected_kind} payload is {t.__name__}, not bytes")
     if n > sch.max_bytes:  # before unpacking anything
         raise WireError(OVERSIZE, f"{expected_kind} payload {n} B > {sch.max_bytes} B")
+    if n > _COUNT_CONTAINERS_ABOVE:
+        count = [0]
+
+        def container(obj, _c=count):  # each array or map once built: nested empty arrays stop at the limit
+            _c[0] += 1
+            if _c[0] > MAX_CONTAINERS:
+                raise ValueError(f"more than {MAX_CONTAINERS} arrays and maps")
+            return obj
+    else:
+        container = None
     try:
         # Keywords spelled out: passing them as **dict costs ~0.8 us a call.
         obj = msgpack.unpackb(
@@ -533,6 +549,8 @@ def decode(payload: bytes | bytearray | memoryview, expected_kind: str) -> dict:
             max_array_len=_MAX_CONTAINER_LEN,
             max_map_len=_MAX_CONTAINER_LEN,
             max_ext_len=0,  # the protocol uses no extension types
+            list_hook=container,
+            object_hook=container,
         )
     except Exception as e:  # msgpack raises several types; all mean the same here
         why = str(e).splitlines()[0][:80] if str(e) else ""

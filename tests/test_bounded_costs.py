@@ -108,3 +108,62 @@ def test_three_256_mb_commands_do_not_stall_the_servo_and_are_refused_as_oversiz
     # drive's watchdog is 50 ms; each payload used to cost 160-285 ms). Drive trips are reported, not asserted: on
     # this shared machine the bare loop alone stalls past the drive's 50 ms now and then
     assert loop["max_ms"] <= b["max_ms"] + 20.0, (loop, b)
+
+
+def nested_empty_arrays(budget: int) -> bytes:
+    """About ``budget`` bytes of msgpack: 256-ary trees of empty arrays (one byte each), as one array."""
+    parts, left = [], budget
+    while left > 600:
+        tree = b"\x90"
+        while 3 + 256 * len(tree) <= left - 8:
+            tree = b"\xdc\x01\x00" + tree * 256
+        parts.append(tree)
+        left -= len(tree)
+    return b"\xdc" + len(parts).to_bytes(2, "big") + b"".join(parts)
+
+
+def hostile_frame(seq: int, budget: int = 2 * 1024 * 1024) -> bytes:
+    import msgpack
+
+    head = msgpack.packb({"v": 1, "kind": "frame", "seq": seq, "t": 0.0, "jpeg": b"\xff\xd8\xff\xd9", "width": 640,
+                          "height": 480, "quality": 80, "capture_t": 0.0, "x_s": 0.0, "f_s": 0.0, "px_per_m": None})
+    assert head[0] == 0x8C  # a fixmap of 12: one more entry, "pad", holds the arrays
+    return b"\x8d" + head[1:] + b"\xa3pad" + nested_empty_arrays(budget - len(head) - 8)
+
+
+def test_a_2_mib_frame_of_nested_empty_arrays_does_not_stall_the_master_loop_with_the_vision_in_a_thread(tmp_path):
+    (port,) = free_ports(1)
+    robot = robot_id("nest")
+    p = hostile_frame(1)
+    assert 2_000_000 < len(p) <= wire.MAX_PAYLOAD_BYTES["frame"]
+    t0 = time.perf_counter()
+    with pytest.raises(wire.WireError):
+        wire.decode(p, "frame")
+    decode_ms = (time.perf_counter() - t0) * 1e3
+    with nodes() as ns:
+        feeder = Tap(robot, listen=[ep(port)], channels=())
+        ns.append(feeder)
+        master = Node("master", ["--robot", robot, "--connect", ep(port), "--status-every", "0", "--stats",
+                                 str(tmp_path / "master.json"), "--vision-worker", "thread"], tmp_path)
+        ns.append(master)
+        master.wait_for("running")
+        bare = BareLoop(tmp_path / "bare.json")
+        ns.append(bare)
+        pub = feeder.session.declare_publisher(wire.key(robot, "frame"),
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        time.sleep(1.0)
+        master.signal(signal.SIGUSR1)
+        bare.reset()
+        time.sleep(0.3)
+        for i in range(3):
+            pub.put(hostile_frame(i + 1))
+            time.sleep(1.0)
+        b = bare.stop()
+        assert master.interrupt() == 0
+    st = read_json(tmp_path / "master.json")
+    loop, v = st["loop"], st["vision"]
+    measured("nested-frame", decode_ms=round(decode_ms, 2), master_loop=loop, bare_loop=b, vision=v)
+    assert v["frames_rx"] == 3 and v["wire_rejected"] == 3, v
+    assert decode_ms < 20.0  # refused after MAX_CONTAINERS arrays (it was 1.4 s for two million)
+    # the loop's worst lateness: the machine's (the bare loop beside it) plus 20 ms; it was 1.36 s
+    assert loop["max_ms"] <= b["max_ms"] + 20.0, (loop, b)
