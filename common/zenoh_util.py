@@ -167,8 +167,14 @@ class Inbox:
     loop clock, so arrival times and tick times compare).
     """
 
-    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004, limits=None):
+    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004, limits=None,
+                 max_bytes: int | None = None):
         self.q: deque = deque()
+        # most payload bytes queued at once: a payload that would go beyond is dropped uncopied and counted in
+        # ``over_budget`` (the callback only adds to bytes_in, the drain only to bytes_out: no lock)
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
+        self.bytes_in = self.bytes_out = 0
+        self.over_budget = 0
         # {channel (a key's last segment): most bytes}: a payload over its limit is not copied out of Zenoh (its
         # length is read without a copy); an :class:`Oversize` of its length is queued instead, for the loop to
         # count as refused (issue 13, item 9)
@@ -192,6 +198,12 @@ class Inbox:
             self.dropped += 1
         key = str(sample.key_expr)
         payload = sample.payload
+        if self.max_bytes is not None:
+            n = len(payload)
+            if self.bytes_in - self.bytes_out + n > self.max_bytes:
+                self.over_budget += 1
+                return
+            self.bytes_in += n
         if self.limits is not None:
             n = len(payload)  # ZBytes.__len__: no copy
             if n > self.limits.get(key.rsplit("/", 1)[-1], n):
@@ -219,9 +231,12 @@ class Inbox:
                     self.budget_hits += 1
                 return
             try:
-                yield popleft()
+                item = popleft()
             except IndexError:
                 return
+            if self.max_bytes is not None:
+                self.bytes_out += len(item[2])
+            yield item
 
     def __len__(self) -> int:
         return len(self.q)

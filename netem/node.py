@@ -53,6 +53,7 @@ from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, descr
 
 DEFAULT_MASTER_LISTEN = "tcp/127.0.0.1:7448"
 DEFAULT_SLAVE_CONNECT = "tcp/127.0.0.1:7447"
+MAX_HELD_MIB = 32.0  # byte budget per channel: 60 s of 1 kHz state (~300 B) or of 10 Hz frames (~40 kB) fits
 
 DIRECTION_OF = {"cmd": "m2s", "model": "m2s", "state": "s2m", "params": "s2m", "frame": "s2m"}
 
@@ -80,6 +81,9 @@ def add_arguments(p) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any shaper field at any scope, e.g. s2m.frame.rate_bps=8e6, m2s.cmd.loss=0.01 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random effects (default 0)")
+    p.add_argument("--max-held-mib", type=float, default=MAX_HELD_MIB, metavar="MIB",
+                   help=f"byte budget of each channel's delay line and of the arrivals not yet offered (default "
+                        f"{MAX_HELD_MIB:g} MiB each): a message beyond it is dropped and counted (over_budget)")
     p.add_argument("--tc", metavar="IFACE", help="print the equivalent Linux tc netem commands for IFACE and exit")
     p.add_argument("--record", metavar="DIR", help="record every forwarded message to DIR/netem.mcap "
                    "(delivery time, one channel per key) and write DIR/netem_stats.json at exit")
@@ -147,7 +151,11 @@ def run(args) -> int:
             print(f"teleop netem: error: {e}", file=sys.stderr)
             return 2
         return 0
-    link = Link(cfg, seed=args.seed)
+    if not (math.isfinite(args.max_held_mib) and args.max_held_mib > 0):
+        print(f"teleop netem: error: --max-held-mib must be > 0, got {args.max_held_mib:g}", file=sys.stderr)
+        return 2
+    budget = int(args.max_held_mib * 1024 * 1024)
+    link = Link(cfg, seed=args.seed, byte_limit=budget)
     shapers = {(d, c): s for d, c, s in link}
     token_delay = {"m2s": cfg.resolve("m2s", "cmd").delay_s, "s2m": cfg.resolve("s2m", "state").delay_s}
     token_lines = {d: ChannelShaper(ShapeConfig(delay_s=token_delay[d]), seed=0) for d in ("m2s", "s2m")}
@@ -170,7 +178,7 @@ def run(args) -> int:
         return time.monotonic() - t0
 
     wake = threading.Event()
-    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake)
+    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake, max_bytes=budget)
     rec = None
     if args.record:
         from common.recording import Recorder
@@ -305,6 +313,7 @@ def run(args) -> int:
     summary = {"node": "netem", "robot": robot, "t_end_s": now, "stopped_by": "signal %s" % stop.signal if stop.signal
                else "duration", "config": {f"{d}.{c}": _shape_dict(cfg.resolve(d, c)) for d, c in shapers},
                "shapers": stats, "counts": counts, "inbox_dropped": inbox.dropped,
+               "inbox_over_budget": inbox.over_budget, "max_held_bytes": budget,
                "forward_lateness": late.summary(0.0), "cpu_s": rt.cpu_seconds(),
                "control": {"mode": dict(mode), **control},
                "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,

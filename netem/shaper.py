@@ -302,6 +302,8 @@ class ShaperStats:
     """Counters of one shaper; copies, not offers, except ``offered``.
 
     Invariant: offered + duplicated == delivered + lost + overflow + held.
+    ``over_budget``: the copies of ``overflow`` refused by the byte budget
+    (``byte_limit``); ``held_bytes``: the bytes held now (0 without a budget).
     """
 
     offered: int = 0
@@ -312,6 +314,8 @@ class ShaperStats:
     overflow: int = 0
     held: int = 0
     max_held: int = 0
+    over_budget: int = 0
+    held_bytes: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -336,9 +340,13 @@ class ChannelShaper:
         "_bad", "_duplicate", "_reorder", "_fifo", "_rate_bps",
         "_rng_dup", "_rng_loss", "_rng_reorder", "_rng_jitter",
         "_offered", "_delivered", "_lost", "_duplicated", "_reordered", "_overflow", "_max_held",
+        "_byte_limit", "_held_bytes", "_sizes", "_over_budget",
     )
 
-    def __init__(self, config: ShapeConfig, seed: int = 0, *, due_tolerance_s: float = DUE_TOLERANCE_S):
+    def __init__(self, config: ShapeConfig, seed: int = 0, *, due_tolerance_s: float = DUE_TOLERANCE_S,
+                 byte_limit: int | None = None):
+        """``byte_limit``: most payload bytes held at once (each copy counted); a copy beyond it is an overflow,
+        counted in ``over_budget`` too, and ``offer`` needs ``size_bytes`` as with a rate (issue 13, item 9)."""
         if not isinstance(config, ShapeConfig):
             raise ValueError(f"ChannelShaper config must be a ShapeConfig, got {type(config).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, int):
@@ -375,6 +383,12 @@ class ChannelShaper:
 
         self._offered = self._delivered = self._lost = 0
         self._duplicated = self._reordered = self._overflow = self._max_held = 0
+        if byte_limit is not None and (isinstance(byte_limit, bool) or not isinstance(byte_limit, int)
+                                       or byte_limit < 0):
+            raise ValueError(f"ChannelShaper byte_limit must be an int >= 0 or None, got {byte_limit!r}")
+        self._byte_limit = byte_limit
+        self._held_bytes = self._over_budget = 0
+        self._sizes: dict[int, int] = {}  # counter -> size, only with a byte limit
 
     # -- input ---------------------------------------------------------------
 
@@ -386,7 +400,7 @@ class ChannelShaper:
         """
         if not math.isfinite(t_s):
             raise ValueError(f"offer t_s must be finite, got {t_s!r}")
-        if self._rate_bps > 0.0:
+        if self._rate_bps > 0.0 or self._byte_limit is not None:
             size_bytes = self._size_of(payload, size_bytes)
         self._offered += 1
         if self._duplicate > 0.0 and self._rng_dup.random() < self._duplicate:
@@ -438,6 +452,13 @@ class ChannelShaper:
         if len(heap) >= self._limit:
             self._overflow += 1
             return
+        if self._byte_limit is not None:
+            if self._held_bytes + size_bytes > self._byte_limit:
+                self._overflow += 1
+                self._over_budget += 1
+                return
+            self._held_bytes += size_bytes
+            self._sizes[self._counter + 1] = size_bytes
         if reordered:
             self._reordered += 1
             due_s = t_s
@@ -466,6 +487,12 @@ class ChannelShaper:
         heap = self._heap
         limit_s = t_s + self.due_tolerance_s
         out = []
+        if self._byte_limit is not None:
+            sizes = self._sizes
+            while heap and heap[0][0] <= limit_s:
+                _, k, payload = heapq.heappop(heap)
+                self._held_bytes -= sizes.pop(k)
+                out.append(payload)
         while heap and heap[0][0] <= limit_s:
             out.append(heapq.heappop(heap)[2])
         self._delivered += len(out)
@@ -476,8 +503,11 @@ class ChannelShaper:
         heap = self._heap
         limit_s = t_s + self.due_tolerance_s
         out = []
+        sizes = self._sizes if self._byte_limit is not None else None
         while heap and heap[0][0] <= limit_s:
-            due_s, _, payload = heapq.heappop(heap)
+            due_s, k, payload = heapq.heappop(heap)
+            if sizes is not None:
+                self._held_bytes -= sizes.pop(k)
             out.append((due_s, payload))
         self._delivered += len(out)
         return out
@@ -505,6 +535,8 @@ class ChannelShaper:
             overflow=self._overflow,
             held=len(self._heap),
             max_held=self._max_held,
+            over_budget=self._over_budget,
+            held_bytes=self._held_bytes,
         )
 
     def __repr__(self) -> str:
@@ -568,7 +600,8 @@ def channel_seed(seed: int, direction: str, channel: str) -> int:
 class Link:
     """One ChannelShaper per (direction, channel) of CHANNELS, each seeded apart."""
 
-    def __init__(self, config: LinkConfig | ShapeConfig | None = None, seed: int = 0):
+    def __init__(self, config: LinkConfig | ShapeConfig | None = None, seed: int = 0, *,
+                 byte_limit: int | None = None):
         if config is None:
             config = LinkConfig()
         elif isinstance(config, ShapeConfig):
@@ -580,7 +613,7 @@ class Link:
         self.config = config
         self.seed = seed
         self._shapers = {
-            (d, c): ChannelShaper(config.resolve(d, c), channel_seed(seed, d, c))
+            (d, c): ChannelShaper(config.resolve(d, c), channel_seed(seed, d, c), byte_limit=byte_limit)
             for d, chans in CHANNELS.items()
             for c in chans
         }

@@ -167,3 +167,55 @@ def test_a_2_mib_frame_of_nested_empty_arrays_does_not_stall_the_master_loop_wit
     assert decode_ms < 20.0  # refused after MAX_CONTAINERS arrays (it was 1.4 s for two million)
     # the loop's worst lateness: the machine's (the bare loop beside it) plus 20 ms; it was 1.36 s
     assert loop["max_ms"] <= b["max_ms"] + 20.0, (loop, b)
+
+
+FLOOD_S = float(__import__("os").environ.get("TELEOP_FLOOD_S", "8"))
+
+
+def test_netem_under_a_flood_keeps_its_memory_within_its_byte_budget_and_counts_what_it_refuses(tmp_path):
+    pa, pb = free_ports(2)
+    robot = robot_id("fl")
+    budget_mib = 16
+    with nodes() as ns:
+        netem = Node("netem", ["--robot", robot, "--slave-listen", ep(pa), "--master-listen", ep(pb), "--delay", "5",
+                               "--max-held-mib", str(budget_mib), "--status-every", "0", "--stats",
+                               str(tmp_path / "netem.json")], tmp_path)
+        ns.append(netem)
+        netem.wait_for("running")
+        watcher = Tap(robot, connect=[ep(pb)], channels=("state",))  # the master's side
+        ns.append(watcher)
+        flood = Tap(robot, connect=[ep(pa)], channels=())              # the slave's side
+        ns.append(flood)
+        time.sleep(1.0)
+        rss0 = rss_mib(netem.pid)
+        pub = flood.session.declare_publisher(wire.key(robot, "frame"), congestion_control=zenoh.CongestionControl.BLOCK)
+        # a camera frame's size (netem never decodes; 3 MiB ones: see docs/reliability.md)
+        big = bytes(int(__import__("os").environ.get("TELEOP_FLOOD_BYTES", 60_000)))
+        peak, sent, t_end, series = rss0, 0, time.monotonic() + FLOOD_S, []
+        while time.monotonic() < t_end:
+            pub.put(big)
+            sent += 1
+            if sent % 100 == 0:
+                peak = max(peak, rss_mib(netem.pid) or 0.0)
+            if sent % 2000 == 0:
+                series.append(round(rss_mib(netem.pid) or 0.0))
+        time.sleep(1.0)
+        peak = max(peak, rss_mib(netem.pid) or 0.0)
+        # the link still works: a state from the slave's side comes out on the master's side 5 s later
+        st = wire.encode("state", seq=1, t=1.0, x_s=0.0, xd_s=0.0, f_s=0.0, motor_N=0.0, cmd_seq=-1, cmd_age_s=0.0,
+                         in_contact=False, contact_position_m=None, watchdog="idle", limits=0)
+        flood.session.put(wire.key(robot, "state"), st)
+        assert wait_until(lambda: watcher.last() is not None, 10.0)
+        assert netem.alive(), netem.text()[-2000:]
+        assert netem.interrupt() == 0
+    s = read_json(tmp_path / "netem.json")
+    fr = s["shapers"]["s2m.frame"]
+    measured("netem-flood", rss_series=series, sent=sent, sent_mib=round(sent * len(big) / 2**20), rss0_mib=rss0, rss_peak_mib=peak, frame_shaper=fr,
+             inbox_over_budget=s["inbox_over_budget"])
+    assert fr["over_budget"] + s["inbox_over_budget"] > 0 and fr["held_bytes"] <= budget_mib * 2**20
+    # it held everything offered before (776 MB after 8 s, growing). Now: the shaper's and the inbox's budgets plus
+    # Zenoh's buffers (a plateau of ~100 MiB measured over a 20 s flood of 60 kB messages at ~500 MB/s), and not
+    # growing with the flood's length
+    assert peak - rss0 <= 2 * budget_mib + 64, (rss0, peak, series)
+    half = len(series) // 2
+    assert half >= 2 and max(series[half:]) <= max(series[:half]) + 64, series

@@ -459,3 +459,17 @@ def test_tc_command_refuses_what_tc_would_refuse():
         tc_command("eth0", ShapeConfig(reorder=0.1))
     with pytest.raises(ConfigError, match="iface"):
         tc_command("eth0; rm -rf /", ShapeConfig())
+
+
+def test_a_byte_budget_bounds_what_a_shaper_holds_and_counts_what_it_refuses():
+    s = ChannelShaper(ShapeConfig(delay_s=10.0, duplicate=0.3), seed=1, byte_limit=10_000)
+    for i in range(1000):
+        s.offer(i * 0.001, b"x" * 100)
+    st = s.stats
+    assert st.held_bytes <= 10_000 and st.held == st.held_bytes // 100
+    assert st.over_budget > 0 and st.offered + st.duplicated == st.delivered + st.lost + st.overflow + st.held
+    out = s.pop_due(1e6)
+    assert len(out) == st.held and s.stats.held_bytes == 0
+    for i in range(50):  # room again
+        s.offer(2e6, b"y" * 100)
+    assert s.stats.held_bytes == 100 * s.stats.held and s.stats.over_budget == st.over_budget
