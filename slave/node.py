@@ -34,6 +34,8 @@ from common import rt, wire
 from common import scenario as scenario_mod
 from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe, publisher
 
+from .model_gate import ModelGate
+
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 SLAVE_LOG_COLUMNS = ("t", "x", "f", "motor_N", "x_ref", "in_contact", "contact_position_m", "cmd_seq", "cmd_age_s",
@@ -199,6 +201,7 @@ def run(args) -> int:
     counts = {"cmd_rx": 0, "model_rx": 0, "model_refused": 0, "states_sent": 0, "params_sent": 0, "master_restarts": 0,
               "frames_sent": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
+    model_gate = ModelGate()  # model changes: at most one a second (slave.model_gate)
     inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     state_period = 1.0 / sc.link.state_rate_hz
     phys = getattr(hw, "physics", None)
@@ -254,14 +257,19 @@ def run(args) -> int:
                         if msg is None:
                             continue
                         counts["model_rx"] += 1
-                        before = slave.model_id
-                        if slave.on_model(t_rx, msg):
-                            rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
-                        elif int(msg["model_id"]) > before and getattr(slave, "model_error", ""):
-                            counts["model_refused"] += 1  # a term this slave does not know: current model kept
-                            rt.log(f"slave {robot}: {slave.model_error}")
+                        if int(msg["model_id"]) > slave.model_id:
+                            model_gate.offer(t_rx, msg)  # applied below, at most once a second
                     if rec is not None:
                         rec.write(key, t_rx, msg)
+                model_msg = model_gate.take(t)
+                if model_msg is not None:
+                    before = slave.model_id
+                    if slave.on_model(t, model_msg):
+                        model_gate.applied(t)
+                        rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
+                    elif int(model_msg["model_id"]) > before and getattr(slave, "model_error", ""):
+                        counts["model_refused"] += 1  # a term this slave does not know: current model kept
+                        rt.log(f"slave {robot}: {slave.model_error}")
                 # ---- one servo period ----
                 reading = hw.read(t)
                 motor = slave.step(t, reading)
@@ -323,7 +331,8 @@ def run(args) -> int:
         "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
         "inbox_dropped": inbox.dropped, "watchdog_trips": slave.watchdog_trips, "stale_commands": slave.stale_commands,
-        "late_commands": slave.late_commands, "transit_rebases": slave.transit_rebases,
+        "late_commands": slave.late_commands,
+        "model_changes": {"deferred": model_gate.deferred, "superseded": model_gate.superseded}, "transit_rebases": slave.transit_rebases,
         "contact_episodes": slave.contact.episodes, "sals_samples": slave.sals_samples,
         "sensor_faults": slave.sensor_faults, "force_saturated": slave.saturated, "force_outliers": slave.outliers,
         "servo_gaps": slave.gaps, "drive_trips": getattr(hw, "drive_trips", None),

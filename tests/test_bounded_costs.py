@@ -219,3 +219,58 @@ def test_netem_under_a_flood_keeps_its_memory_within_its_byte_budget_and_counts_
     assert peak - rss0 <= 2 * budget_mib + 64, (rss0, peak, series)
     half = len(series) // 2
     assert half >= 2 and max(series[half:]) <= max(series[:half]) + 64, series
+
+
+def _probing(t):  # into contact with the object (at 50 mm) and probing it: the raw window fills
+    w = 2 * math.pi * 1.0
+    return 0.065 + 0.006 * math.sin(w * t), 0.006 * w * math.cos(w * t)
+
+
+EIGHT = [["mass", "damping", "stiffness", "coulomb", "hunt_crossley", "preload", "quadratic_damping",
+          "cubic_stiffness"], ["mass", "damping", "stiffness", "coulomb", "hunt_crossley", "preload",
+                               "quadratic_damping", "stribeck"]]
+
+
+def test_fifty_model_changes_a_second_do_not_make_the_slave_miss_periods(tmp_path):
+    from slave.model_gate import MODEL_MIN_INTERVAL_S
+
+    (pa,) = free_ports(1)
+    robot = robot_id("mc")
+    window_s = 6.0
+    with nodes() as ns:
+        slave = Node("slave", ["--robot", robot, "--listen", ep(pa), "--status-every", "0", "--stats",
+                               str(tmp_path / "slave.json")], tmp_path)
+        ns.append(slave)
+        slave.wait_for("running")
+        tap = Tap(robot, connect=[ep(pa)], channels=("state", "params"))
+        ns.append(tap)
+        cmdr = Commander(tap.session, robot, _probing)
+        ns.append(cmdr)
+        assert wait_until(lambda: (m := tap.last()) is not None and m["in_contact"], 30.0)
+        time.sleep(2.5)  # 1500 samples in contact: a full raw window, the costliest re-forming
+        bare = BareLoop(tmp_path / "bare.json")
+        ns.append(bare)
+        time.sleep(0.5)
+        slave.signal(signal.SIGUSR1)
+        bare.reset()
+        pub = tap.session.declare_publisher(wire.key(robot, "model"), congestion_control=zenoh.CongestionControl.BLOCK)
+        t0, k = time.monotonic(), 0
+        while time.monotonic() < t0 + window_s:
+            k += 1
+            pub.put(wire.encode("model", seq=k, t=float(k), model_id=k, terms=EIGHT[k % 2]))
+            time.sleep(max(0.0, t0 + k / 50.0 - time.monotonic()))
+        b = bare.stop()
+        time.sleep(MODEL_MIN_INTERVAL_S + 0.5)  # the newest one is applied
+        params = tap.last("params")
+        cmdr.stop()
+        assert slave.interrupt() == 0
+    st = read_json(tmp_path / "slave.json")
+    loop = st["loop"]
+    applied = len(slave.lines(": model "))
+    measured("model-changes", offered=k, applied=applied, slave_loop=loop, bare_loop=b, gate=st["model_changes"])
+    assert k >= 0.9 * 50 * window_s
+    assert applied <= window_s / MODEL_MIN_INTERVAL_S + 2, applied  # at most one a second
+    assert params["model_id"] == k  # the newest one was applied in the end
+    # 50 changes/s made the slave miss 34 % of its periods: now at most 3 points more than the bare loop beside it
+    # (one re-forming a second, ~17 ms, costs 1.7 %)
+    assert loop["missed_pct"] <= b["missed_pct"] + 3.0, (loop, b)
