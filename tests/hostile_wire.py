@@ -62,7 +62,10 @@ any_float = float_field(-1.7976931348623157e308, 1.7976931348623157e308)
 @st.composite
 def term_spec(draw) -> str:
     """A term spec as a hostile sender writes one: known or unknown names, any parameters, up to the length limit."""
-    how = draw(st.integers(0, 5))
+    how = draw(st.integers(0, 6))
+    if how == 6:  # a known term whose parameter is written long: over the length limit once written out
+        name = draw(st.sampled_from(tuple(TERM_ARGS)))
+        return f"{name}({TERM_ARGS[name][0]}=0.{'0' * draw(st.integers(30, 70))}1)"
     if how == 0:
         return draw(st.sampled_from(_NAMES))
     if how == 1:  # a known name with one of its own parameters at an extreme
@@ -78,6 +81,8 @@ def term_spec(draw) -> str:
     return draw(st.sampled_from(_ODD_STRINGS))
 
 
+long_spec = st.builds(lambda name, k: f"{name}({TERM_ARGS[name][0]}=0.{'0' * k}1)", st.sampled_from(
+    ("coulomb", "stribeck", "hunt_crossley")), st.integers(30, 70))  # over the length limit once written out
 terms_list = st.lists(term_spec(), min_size=0, max_size=wire.MAX_MODEL_TERMS)
 
 

@@ -76,9 +76,11 @@ def _master_status(master, since_t: float) -> list[tuple[float, float | None, fl
 
 
 def _known(kind):
-    """xfail(strict) where the invariants fail today for a finding of issue 13 fixed elsewhere."""
+    """xfail where the invariants fail today for a finding of issue 13 fixed elsewhere: strict where the fuzzer
+    finds it every run; the model's finding needs the arm in contact when a bad model is applied (most runs)."""
     reasons = KNOWN.get(kind)
-    return pytest.param(kind, marks=pytest.mark.xfail(strict=True, reason=reasons)) if reasons else kind
+    mark = pytest.mark.xfail(strict=kind != "model", reason=reasons)
+    return pytest.param(kind, marks=mark) if reasons else kind
 
 
 KNOWN: dict[str, str] = {
