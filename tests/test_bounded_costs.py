@@ -32,7 +32,7 @@ pytestmark = pytest.mark.network
 PUT_BIG = r"""
 import sys, time, zenoh
 sys.path.insert(0, ".")
-from common.zenoh_util import make_config
+from common.shell.zenoh_session import make_config
 with zenoh.open(make_config(connect=[sys.argv[1]])) as s:
     pub = s.declare_publisher(sys.argv[2], congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(1.0)

@@ -103,9 +103,9 @@ def test_on_loopback_the_console_works_as_before_without_a_token():
 
 
 def test_the_master_beyond_loopback_prints_a_url_with_its_token_and_refuses_a_bare_wildcard(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "common.cli", "master", "--robot", "x", "--console", "0",
-                        "--console-bind", "0.0.0.0", "--duration", "1"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run([sys.executable, "-m", "common.app.cli", "master", "--robot", "x", "--no-record", "--console",
+                        "0", "--console-bind", "0.0.0.0", "--duration", "1"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
     assert r.returncode == 2 and "--console-allow-host" in r.stderr and "Traceback" not in r.stderr, r.stderr
     with nodes() as ns:
         m = Node("master", ["--robot", robot_id("ct"), "--console", "0", "--console-bind", "0.0.0.0",

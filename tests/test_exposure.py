@@ -15,7 +15,7 @@ import time
 import pytest
 
 from common import wire
-from common.zenoh_util import make_config
+from common.shell.zenoh_session import make_config
 from faults_util import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
 from hostile_util import listening_tcp_ports
 

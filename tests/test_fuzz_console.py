@@ -49,12 +49,12 @@ class _Master:
 
 
 def _build():
-    from common import scenario as scenario_mod
-    from common.simulation import build
+    from common.app import build
+    from common.app import scenario as scenario_mod
     from master.console import Console, DrivenOperator
 
     sc = scenario_mod.load("quick", {})
-    _hw, _slave, master, sim_op = build(sc)
+    master, sim_op = build.master_from(sc)
     op = DrivenOperator(sim_op)
     con = Console(0, bind="0.0.0.0", allow_hosts=["teleop.lab"], master=master, operator=op, guard_env={},
                   info={"robot": "t", "terms_available": T.available_terms()}).start()

@@ -42,7 +42,7 @@ import time
 import pytest
 
 from common import wire
-from faults_util import Commander, Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until  # noqa: F401
+from faults_util import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
 import hostile_wire
 from slave.model_gate import MODEL_MIN_INTERVAL_S
 

@@ -6,7 +6,7 @@ dataclasses) to a hostile value of the key's own type: 0, negative, ±1e300,
 1e-300, huge integers, nan/inf (TOML has them), empty and odd strings and
 lists. What must hold: ``scenario.load`` either returns a scenario or raises
 ``ScenarioError`` (the CLI's one-line refusal, exit 2), never anything else;
-and a scenario it accepts builds its cores (``common.simulation.build``)
+and a scenario it accepts builds its cores (``common.app.lockstep``)
 without an exception and within 2 GiB of address space (one value tried to
 allocate 29 TiB) and runs 200 lock-step periods with finite forces.
 """
@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common import scenario
+from common.app import scenario
 
 N_FILES = 200
 
@@ -97,10 +97,10 @@ class _TooLong(Exception):
 
 
 def _run_briefly(sc) -> None:
-    """0.3 s of the scenario in lock-step (``common.simulation.run``), at most 5 s of the test's time."""
+    """0.3 s of the scenario in lock-step (``common.app.lockstep.run``), at most 5 s of the test's time."""
     import signal
 
-    from common.simulation import run
+    from common.app.lockstep import run
 
     def alarm(*_):
         raise _TooLong("0.3 s of simulation took over 5 s")

@@ -20,13 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from master.operator import OperatorParams
+from master.virtual_model import CORRECTIONS
 from slave.contact import ContactParams
 from slave.servo import SalsParams
 from slave.simulated import SensorParams
 
-from .control import ServoParams
-from .physics import ArmParams
-from .terms import BASE_TERMS, Model
+from common.control import ServoParams
+from common.physics import ArmParams
+from common.terms import BASE_TERMS, Model
 
 HIDDEN_EFFECTS = ("coulomb", "hunt_crossley", "cubic_stiffness", "quadratic_damping")
 
@@ -95,6 +96,13 @@ class SlaveSection:
 
 
 @dataclass
+class HardwareSection:
+    """Which HAL back-end the slave drives, by name (``common.app.build.BACKENDS``)."""
+
+    backend: str = "simulated"
+
+
+@dataclass
 class Scenario:
     name: str = "paper"
     description: str = ""
@@ -111,6 +119,7 @@ class Scenario:
     contact: ContactParams = field(default_factory=ContactParams)
     sals: SalsParams = field(default_factory=SalsParams)
     slave: SlaveSection = field(default_factory=SlaveSection)
+    hardware: HardwareSection = field(default_factory=HardwareSection)
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
@@ -146,8 +155,8 @@ class Scenario:
             bad("duration_s", f"must be > 0, got {self.duration_s}")
         if not (0 < self.dt_s <= 0.01):
             bad("dt_s", f"must be in (0, 0.01] s, got {self.dt_s}")
-        if self.correction not in ("none", "geometric", "full", "direct"):
-            bad("correction", f"must be none, geometric, full or direct, got {self.correction!r}")
+        if self.correction not in CORRECTIONS:
+            bad("correction", f"must be {', '.join(CORRECTIONS[:-1])} or {CORRECTIONS[-1]}, got {self.correction!r}")
         if not (self.link.delay_s >= 0) or not math.isfinite(self.link.delay_s):
             bad("link.delay_s", f"must be >= 0, got {self.link.delay_s}")
         if not (self.link.max_round_trip_s > 0) or not math.isfinite(self.link.max_round_trip_s):
@@ -201,7 +210,7 @@ class Scenario:
 
 
 def available() -> list[str]:
-    return sorted(p.name[:-5] for p in resources.files("common.scenarios").iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in resources.files("common.app.scenarios").iterdir() if p.name.endswith(".toml"))
 
 
 def _read_toml(name_or_path: str) -> tuple[dict, str]:
@@ -209,7 +218,7 @@ def _read_toml(name_or_path: str) -> tuple[dict, str]:
     if p.suffix == ".toml" and p.exists():
         text, label = p.read_text(), str(p)
     else:
-        res = resources.files("common.scenarios") / f"{name_or_path}.toml"
+        res = resources.files("common.app.scenarios") / f"{name_or_path}.toml"
         if not res.is_file():
             raise ScenarioError(f"no scenario {name_or_path!r}: not a file, and not one of {', '.join(available())}")
         text, label = res.read_text(), name_or_path
@@ -310,7 +319,7 @@ def load_for_node(node: str, robot: str, name_or_path: str, overrides: dict | No
     """A node's robot id and scenario, or ``None`` after one line ``teleop NODE: error: ...`` on stderr."""
     import sys
 
-    from . import wire
+    from common import wire
 
     try:
         return wire.check_robot_id(robot), load(name_or_path, overrides)
