@@ -89,7 +89,8 @@ terms_list = st.lists(term_spec(), min_size=0, max_size=wire.MAX_MODEL_TERMS)
 @st.composite
 def others(draw, kind: str) -> dict:
     if kind == "state":
-        return {"contact_position_m": draw(st.none() | any_float), "watchdog": draw(st.sampled_from(wire.WATCHDOG_STATES))}
+        return {"contact_position_m": draw(st.none() | any_float),
+                "watchdog": draw(st.sampled_from(wire.WATCHDOG_STATES))}
     if kind == "model":
         return {"terms": draw(terms_list)}
     if kind == "params":

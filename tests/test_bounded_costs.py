@@ -188,7 +188,8 @@ def test_netem_under_a_flood_keeps_its_memory_within_its_byte_budget_and_counts_
         ns.append(flood)
         time.sleep(1.0)
         rss0 = rss_mib(netem.pid)
-        pub = flood.session.declare_publisher(wire.key(robot, "frame"), congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = flood.session.declare_publisher(wire.key(robot, "frame"),
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
         # a camera frame's size (netem never decodes; 3 MiB ones: see docs/reliability.md)
         big = bytes(int(__import__("os").environ.get("TELEOP_FLOOD_BYTES", 60_000)))
         peak, sent, t_end, series = rss0, 0, time.monotonic() + FLOOD_S, []
@@ -210,7 +211,8 @@ def test_netem_under_a_flood_keeps_its_memory_within_its_byte_budget_and_counts_
         assert netem.interrupt() == 0
     s = read_json(tmp_path / "netem.json")
     fr = s["shapers"]["s2m.frame"]
-    measured("netem-flood", rss_series=series, sent=sent, sent_mib=round(sent * len(big) / 2**20), rss0_mib=rss0, rss_peak_mib=peak, frame_shaper=fr,
+    measured("netem-flood", rss_series=series, sent=sent, sent_mib=round(sent * len(big) / 2**20), rss0_mib=rss0,
+             rss_peak_mib=peak, frame_shaper=fr,
              inbox_over_budget=s["inbox_over_budget"])
     assert fr["over_budget"] + s["inbox_over_budget"] > 0 and fr["held_bytes"] <= budget_mib * 2**20
     # it held everything offered before (776 MB after 8 s, growing). Now: the shaper's and the inbox's budgets plus

@@ -97,7 +97,8 @@ def test_on_loopback_the_console_works_as_before_without_a_token():
         assert _req(P, "GET", "/", f"127.0.0.1:{P}")[0] == 200
         assert _req(P, "GET", "/api/state", f"localhost:{P}")[0] == 200
         assert _req(P, "GET", "/api/state", f"evil.example:{P}")[0] == 421
-        assert _post(P, "/api/model", f"127.0.0.1:{P}", {"add": "coulomb"}, {"Origin": f"http://evil.example:{P}"}) == 403
+        assert _post(P, "/api/model", f"127.0.0.1:{P}", {"add": "coulomb"},
+                     {"Origin": f"http://evil.example:{P}"}) == 403
     finally:
         con.close()
 

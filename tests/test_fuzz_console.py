@@ -39,7 +39,8 @@ hostile_json = st.recursive(
                                                                                   "active", "x"]), inner, max_size=3),
     max_leaves=8)
 spec = hostile_wire.term_spec() | hostile_wire.long_spec
-model_body = st.fixed_dictionaries({"add": spec | hostile_json}, optional={"replaces": hostile_json}) | st.fixed_dictionaries(
+model_body = st.fixed_dictionaries({"add": spec | hostile_json},
+                                   optional={"replaces": hostile_json}) | st.fixed_dictionaries(
     {"terms": st.lists(spec, max_size=6) | hostile_json}) | st.builds(lambda x: {"terms": ["mass", "damping", x]}, spec)
 drive_body = st.fixed_dictionaries({}, optional={"x_m": hostile_json, "active": hostile_json})
 
