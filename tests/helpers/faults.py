@@ -31,7 +31,7 @@ from pathlib import Path
 
 from common import wire
 from common.shell.zenoh_session import make_config
-from nodes_util import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F401  (re-exported for the tests)
+from tests.helpers.nodes import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F401  (re-exported for the tests)
 
 import zenoh
 
