@@ -24,8 +24,8 @@ from hypothesis import strategies as st
 
 from common import terms as T
 from common import wire
-import hostile_wire
-from faults_util import measured
+from tests.helpers import hostile_wire
+from tests.helpers.faults import measured
 
 pytestmark = pytest.mark.network
 

@@ -16,8 +16,8 @@ import pytest
 
 from common import wire
 from common.shell.zenoh_session import make_config
-from faults_util import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
-from hostile_util import listening_tcp_ports
+from tests.helpers.faults import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from tests.helpers.hostile import listening_tcp_ports
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -21,8 +21,8 @@ import time
 import pytest
 
 from common import wire
-from faults_util import BareLoop, Commander, Node, Tap, ep, free_ports, measured, nodes, robot_id, rss_mib, wait_until
-from nodes_util import ROOT, read_json
+from tests.helpers.faults import BareLoop, Commander, Node, Tap, ep, free_ports, measured, nodes, robot_id, rss_mib, wait_until
+from tests.helpers.nodes import ROOT, read_json
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -21,8 +21,8 @@ import time
 
 import pytest
 
-from faults_util import BareLoop, Node, measured, nodes, robot_id, wait_until
-from nodes_util import ROOT
+from tests.helpers.faults import BareLoop, Node, measured, nodes, robot_id, wait_until
+from tests.helpers.nodes import ROOT
 
 pytestmark = pytest.mark.network
 

@@ -42,8 +42,8 @@ import time
 import pytest
 
 from common import wire
-from faults_util import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
-import hostile_wire
+from tests.helpers.faults import Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from tests.helpers import hostile_wire
 from slave.model_gate import MODEL_MIN_INTERVAL_S
 
 zenoh = pytest.importorskip("zenoh")
