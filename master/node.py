@@ -80,6 +80,7 @@ class MasterOptions:
     wait_for_vision_s: float | None = None  # hold the simulated operator until the camera has set the model up
     console_port: int | None = None         # serve the operator console (0: any free port)
     console_bind: str = "127.0.0.1"
+    console_allow_hosts: tuple = ()         # Host names the console is reached by besides its bind address
     diagnose_every_s: float = 5.0
     diagnose_window_s: float = 60.0
     duration_s: float | None = None         # None: until SIGINT/SIGTERM
@@ -112,7 +113,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     rejects = wire.RejectCounter()
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock)
+    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     vm = master.vm
     link = master.link
     t = 0.0
@@ -136,8 +137,15 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
             try:
                 console = Console(port, bind=opts.console_bind, master=master, operator=operator, loop=loop,
                                   vision=vw, log=rt.log, diag_window_s=opts.diagnose_window_s,
-                                  loop_summary=loop.summary, info=info)
+                                  loop_summary=loop.summary, info=info, allow_hosts=opts.console_allow_hosts)
                 break
+            except ValueError as e:  # a bind or allow-list the guard refuses (master.console_guard)
+                print(f"teleop master: error: {e}", file=sys.stderr)
+                if rec is not None:
+                    rec.close()
+                if vw is not None:
+                    vw.close()
+                return 2
             except OSError as e:
                 if port != 0 and e.errno == errno.EADDRINUSE:
                     rt.log(f"master {robot}: console: port {port} is taken; serving on a free port instead")

@@ -63,6 +63,7 @@ from netem.faults import LinkFaults
 from netem.shaper import CHANNELS, ChannelShaper, Link, ShapeConfig
 
 
+MAX_HELD_MIB = 32.0  # byte budget per channel: 60 s of 1 kHz state (~300 B) or of 10 Hz frames (~40 kB) fits
 DIRECTION_OF = {"cmd": "m2s", "model": "m2s", "state": "s2m", "params": "s2m", "frame": "s2m"}
 
 
@@ -93,6 +94,8 @@ class NetemOptions:
     control_path: str | None = None   # run-time faults: a file, a FIFO or "-" (stdin)
     record_dir: Path | None = None    # DIR/netem.mcap and DIR/netem_stats.json
     stats_path: Path | None = None
+    max_held_bytes: int = int(MAX_HELD_MIB * 2**20)  # byte budget of the arrivals not yet offered (and of each
+    #                                                  delay line, given to ``Link``): issue 13, item 9
 
 
 def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOptions) -> int:
@@ -109,7 +112,8 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
         return time.monotonic() - t0
 
     wake = threading.Event()
-    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake)
+    budget = opts.max_held_bytes
+    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake, max_bytes=budget)
     rec = None
     if opts.record_dir is not None:
         Path(opts.record_dir).mkdir(parents=True, exist_ok=True)
@@ -230,6 +234,7 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
     summary = {"node": "netem", "robot": robot, "t_end_s": now, "stopped_by": "signal %s" % stop.signal if stop.signal
                else "duration", "config": {f"{d}.{c}": _shape_dict(cfg.resolve(d, c)) for d, c in shapers},
                "shapers": stats, "counts": counts, "inbox_dropped": inbox.dropped,
+               "inbox_over_budget": inbox.over_budget, "max_held_bytes": budget,
                "forward_lateness": late.summary(0.0), "cpu_s": rt.cpu_seconds(),
                "control": faults.summary(),
                "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,

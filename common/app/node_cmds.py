@@ -8,6 +8,7 @@ back-end picked by name (``common.app.build``), and where the recording folder i
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -210,8 +211,12 @@ def master_arguments(p) -> None:
     p.add_argument("--console", type=int, metavar="PORT",
                    help="serve the operator console on http://127.0.0.1:PORT/ (0: any free port)")
     p.add_argument("--console-bind", metavar="ADDR", default="127.0.0.1",
-                   help="address the console listens on (default 127.0.0.1, this machine only; the console has "
-                        "no authentication: bind elsewhere only on a trusted network)")
+                   help="address the console listens on (default 127.0.0.1, this machine only). Beyond loopback "
+                        "every request needs the console's token ($TELEOP_CONSOLE_TOKEN, or one made at start; the "
+                        "URL printed at start carries it) and a Host named by --console-allow-host")
+    p.add_argument("--console-allow-host", action="append", default=[], metavar="NAME[:PORT]",
+                   help="a host name (or address) the console is reached by, besides its bind address "
+                        "(repeatable; needed with --console-bind 0.0.0.0): any other Host header is refused")
     p.add_argument("--diagnose-every", type=float, default=5.0, metavar="S",
                    help="with --console: run the diagnosis every S s (default 5; 0: never)")
     p.add_argument("--diagnose-window", type=float, default=60.0, metavar="S",
@@ -265,6 +270,7 @@ def master_run(args) -> int:
         apriori_rest_m=sc.apriori.rest_position_m, camera_record_every=sc.camera.record_every,
         camera_quality=sc.camera.quality, vision=not args.no_vision, vision_worker=args.vision_worker,
         wait_for_vision_s=args.wait_for_vision, console_port=args.console, console_bind=args.console_bind,
+        console_allow_hosts=tuple(args.console_allow_host),
         diagnose_every_s=args.diagnose_every, diagnose_window_s=args.diagnose_window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, record_dir=record_dir,
         record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args), effects_files=tuple(args.effects_file))
@@ -298,6 +304,10 @@ def netem_arguments(p) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any shaper field at any scope, e.g. s2m.frame.rate_bps=8e6, m2s.cmd.loss=0.01 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random effects (default 0)")
+    p.add_argument("--max-held-mib", type=float, default=netem_node.MAX_HELD_MIB, metavar="MIB",
+                   help=f"byte budget of each channel's delay line and of the arrivals not yet offered (default "
+                        f"{netem_node.MAX_HELD_MIB:g} MiB each): a message beyond it is dropped and counted "
+                        "(over_budget)")
     p.add_argument("--tc", metavar="IFACE", help="print the equivalent Linux tc netem commands for IFACE and exit")
     p.add_argument("--record", metavar="DIR", help="record every forwarded message to DIR/netem.mcap "
                    "(delivery time, one channel per key) and write DIR/netem_stats.json at exit")
@@ -341,6 +351,10 @@ def netem_run(args) -> int:
             print(f"teleop netem: error: {e}", file=sys.stderr)
             return 2
         return 0
+    if not (math.isfinite(args.max_held_mib) and args.max_held_mib > 0):
+        print(f"teleop netem: error: --max-held-mib must be > 0, got {args.max_held_mib:g}", file=sys.stderr)
+        return 2
+    budget = int(args.max_held_mib * 2**20)
 
     def side_conf(prefix, default_connect, default_listen, side_file):
         d = prefix.replace("-", "_")
@@ -356,5 +370,5 @@ def netem_run(args) -> int:
     opts = netem_node.NetemOptions(
         robot=robot, seed=args.seed, duration_s=args.duration, status_every_s=args.status_every,
         spin_s=max(0.0, args.spin_us) * 1e-6, control_path=args.control,
-        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args))
-    return netem_node.serve(Link(cfg, seed=args.seed), conf_m, conf_s, opts)
+        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args), max_held_bytes=budget)
+    return netem_node.serve(Link(cfg, seed=args.seed, byte_limit=budget), conf_m, conf_s, opts)

@@ -29,8 +29,9 @@ def add_zenoh_arguments(p, *, prefix: str = "", what: str = "", defaults: str = 
                        help="Zenoh JSON5 configuration file, passed through (TLS, access control, ...); "
                             "--connect/--listen/--mode given as flags override it")
         p.add_argument("--scout", action="store_true",
-                       help="enable Zenoh multicast scouting (off by default: nodes meet only through explicit "
-                            "endpoints, so nothing can bypass teleop netem)")
+                       help="enable Zenoh multicast scouting and gossip (both off by default: nodes meet only "
+                            "through explicit endpoints, so nothing can bypass teleop netem, and a node listens "
+                            "only on --listen endpoints)")
 
 
 def config_from_args(args, *, prefix: str = "", default_connect=(), default_listen=()) -> zenoh.Config:

@@ -388,6 +388,10 @@ def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, wh
     """``wire.decode(payload, kind)``, or ``None`` for a malformed message: counted in ``rejects`` (a
     ``wire.RejectCounter``) and logged, at most once per key per second, as one line starting with ``who``."""
     try:
+        if type(payload) is not bytes and hasattr(payload, "nbytes") and not isinstance(payload, memoryview):
+            # an Inbox's Oversize: a payload over its key's limit, never copied (issue 13, item 9)
+            raise wire.WireError(wire.OVERSIZE, f"{kind} payload {payload.nbytes} B > "
+                                                f"{wire.MAX_PAYLOAD_BYTES[kind]} B (not copied)")
         return wire.decode(payload, kind)
     except wire.WireError as e:
         line = rejects.record(key, e, t_s)
