@@ -322,22 +322,12 @@ def report(out: Path, *, delay_s: float, scenario: str, plots: bool = True, wall
     if vision is not None:
         m.update(vision)
         images = _overlay_stills(rec, out, robot=(ms.get("robot") or "r1"))
-    report_mod.write_metrics(out / "metrics.json", m)
-    report_mod.write_csv(out / "master.csv", master, MASTER_COLUMNS)
-    report_mod.write_csv(out / "slave.csv", slave, SLAVE_COLUMNS)
-    report_mod.write_csv(out / "aligned.csv", aligned, ["t_cmd", "t_s", "f_v", "f_s", "x_v", "x_s", "x_m", "contact",
-                                                         "evaluated"])
-    if plots:
-        title = f"demo over Zenoh: {correction} correction, {delay_s:g} s one way through teleop netem"
-        report_mod.plot_fig5(out / "fig5.png", master, aligned, title)
-        report_mod.plot_fig7(out / "fig7.png", aligned, title)
-        report_mod.write_html(out / "index.html", f"teleop demo — {title}", m, ["fig5.png", "fig7.png"] + images, [
-            "three processes (slave, netem, master) over Zenoh on loopback; slave time aligned to master time by the "
-            "echoed command sequence number",
-            "recording/*.mcap: every message each node sent and received (Foxglove opens them; "
-            "`teleop export DIR --csv` writes CSV)",
-            "slave.csv has columns t, x, f: `teleop diagnose slave.csv` analyses it",
-        ])
+    title = f"demo over Zenoh: {correction} correction, {delay_s:g} s one way through teleop netem"
+    report_mod.write_run(out, m, master, slave, aligned, title=title, heading="teleop demo", images=images, plots=plots,
+                         notes=["three processes (slave, netem, master) over Zenoh on loopback; slave time aligned to "
+                                "master time by the echoed command sequence number",
+                                "recording/*.mcap: every message each node sent and received (Foxglove opens them; "
+                                "`teleop export DIR --csv` writes CSV)"])
     return m
 
 

@@ -13,6 +13,27 @@ from pathlib import Path
 
 import numpy as np
 
+from master.series import MASTER_COLUMNS
+from slave.series import SLAVE_COLUMNS
+
+
+ALIGNED_COLUMNS = ("t_cmd", "t_s", "f_v", "f_s", "x_v", "x_s", "x_m", "contact", "evaluated")
+
+
+def write_run(out: Path, metrics: dict, master: dict, slave: dict, aligned: dict, *, title: str, heading: str,
+              images: list[str] = (), notes: list[str] = (), plots: bool = True) -> None:
+    """The one run report, for ``teleop sim`` and ``teleop demo`` alike: metrics.json, master.csv, slave.csv,
+    aligned.csv and, with ``plots``, fig5.png, fig7.png and index.html (``heading — title``)."""
+    write_metrics(out / "metrics.json", metrics)
+    write_csv(out / "master.csv", master, MASTER_COLUMNS)
+    write_csv(out / "slave.csv", slave, SLAVE_COLUMNS)
+    write_csv(out / "aligned.csv", aligned, ALIGNED_COLUMNS)
+    if plots:
+        plot_fig5(out / "fig5.png", master, aligned, title)
+        plot_fig7(out / "fig7.png", aligned, title)
+        write_html(out / "index.html", f"{heading} — {title}", metrics, ["fig5.png", "fig7.png"] + list(images),
+                   list(notes) + ["slave.csv has columns t, x, f: `teleop diagnose slave.csv` analyses it"])
+
 
 def write_csv(path: Path, cols: dict[str, np.ndarray], names=None) -> Path:
     names = list(names or cols.keys())

@@ -65,8 +65,6 @@ def overrides_from(args) -> dict:
 def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
     """Run one scenario and write its outputs to ``out``; returns metrics."""
     from common.app.lockstep import run
-    from master.series import MASTER_COLUMNS
-    from slave.series import SLAVE_COLUMNS
 
     r = run(sc, progress=progress, eq1_sign=eq1_sign)
     m, aligned = metrics_mod.compute(
@@ -93,22 +91,13 @@ def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         # sim_speed depends on the machine; everything else is a pure function of the scenario
-        report.write_metrics(out / "metrics.json", m)
-        report.write_csv(out / "master.csv", r.master, MASTER_COLUMNS)
-        report.write_csv(out / "slave.csv", r.slave, SLAVE_COLUMNS)
-        report.write_csv(out / "aligned.csv", aligned, ["t_cmd", "t_s", "f_v", "f_s", "x_v", "x_s", "x_m", "contact", "evaluated"])
-        images = []
-        if r.frames:
-            images = _write_frames(out, r.frames)
-        if plots:
-            title = f"{sc.name}: {sc.correction} correction, {sc.link.delay_s:g} s one way"
-            report.plot_fig5(out / "fig5.png", r.master, aligned, title)
-            report.plot_fig7(out / "fig7.png", aligned, title)
-            report.write_html(out / "index.html", f"teleop sim — {title}", m, ["fig5.png", "fig7.png"] + images, [
-                "fig5: force and position of the master, the virtual arm and the slave (slave aligned to command time)",
-                "fig7: virtual force against the slave's measured force for the same command, and the error",
-                "slave.csv has columns t, x, f: `teleop diagnose slave.csv` analyses it",
-            ])
+        images = _write_frames(out, r.frames) if r.frames else []
+        title = f"{sc.name}: {sc.correction} correction, {sc.link.delay_s:g} s one way"
+        report.write_run(out, m, r.master, r.slave, aligned, title=title, heading="teleop sim", images=images,
+                         plots=plots, notes=[
+                             "fig5: force and position of the master, the virtual arm and the slave (slave aligned to "
+                             "command time)",
+                             "fig7: virtual force against the slave's measured force for the same command, and the error"])
     return m
 
 
