@@ -603,7 +603,29 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="FILE", default=None, help="write summary and per-record results here")
     ap.add_argument("--no-peers", action="store_true", help="skip SysIdentPy and pysindy")
     ap.add_argument("--max-steps", type=int, default=6, help="longest recommendation chain followed (default 6)")
+    ap.add_argument("--summarize", metavar="FILE", default=None,
+                    help="no run: summarise the records of an earlier --json FILE (or its FILE.partial, one record "
+                         "per line, left by a run that was stopped)")
     a = ap.parse_args(argv)
+    if a.summarize:
+        text = Path(a.summarize).read_text()
+        try:
+            results = json.loads(text)["records"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            results = [json.loads(line) for line in text.splitlines() if line.strip()]
+        results.sort(key=lambda r: r["i"])
+        methods = ["project"] + [k for k in ("sysidentpy", "pysindy") if any(k in r for r in results)]
+        S = summarize(results, methods)
+        print(table(S, methods))
+        print("  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
+            f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
+        for g in sorted({r["generator"] for r in results}):
+            print(f"  {g}: exact set on library cases " + ", ".join(
+                f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
+                + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
+        print(json.dumps({"bench": "diagnosis_accuracy", "meta": {"summarized": str(a.summarize),
+                                                                  "n": len(results)}, "summary": S}, default=float))
+        return 0
     gens = [g.strip() for g in a.generators.split(",") if g.strip()]
     for g in gens:
         if g not in MAKERS:
