@@ -55,6 +55,9 @@ Scoring:
   per worker, so a loaded shared machine does not inflate it): prepare + the
   whole chain (the project), prepare + fit (peers; they share the project's
   prepare).
+* ``contains_true``: the injected library effects are all among those the
+  method ends with (extras allowed), on library cases; ``extra_effects_mean``:
+  how many effects it names beyond the truth (contact_position not counted).
 * ``exact_expressible``: exact set on library cases without force_delay and
   contact_position (the records a peer can get right), for every method.
 
@@ -527,6 +530,11 @@ def summarize(results, methods):
               and not ({"force_delay", "contact_position"} & set(r["effects"]))]
         s["exact_expressible"] = (sum(r[m]["exact"] for r in rr) / len(rr)) if rr else None
         s["n_expressible"] = len(rr)
+        # recall: the true library effects are all among those selected (extras allowed)
+        rl = [r for r in rows if r["category"] in ("single", "pair", "triple")]
+        s["contains_true"] = (sum(set(r["effects"]) <= set(r[m].get("found") or []) for r in rl) / len(rl)) if rl else None
+        ex = [len(set(r[m].get("found") or []) - set(r["effects"]) - {"contact_position"}) for r in rl]
+        s["extra_effects_mean"] = float(np.mean(ex)) if ex else None
         none = [r for r in rows if r["category"] == "none"]
         s["n_none"] = len(none)
         s["false_rec_none"] = (sum(bool(r[m].get("found")) or r[m].get("found") is None for r in none) / len(none)
@@ -619,6 +627,8 @@ def main(argv=None) -> int:
         print(table(S, methods))
         print("  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
             f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
+        print("  true effects all among those named (extras allowed): " + ", ".join(
+            f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
         for g in sorted({r["generator"] for r in results}):
             print(f"  {g}: exact set on library cases " + ", ".join(
                 f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
@@ -674,6 +684,8 @@ def main(argv=None) -> int:
     print(table(S, methods))
     print("  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
         f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
+    print("  true effects all among those named (extras allowed): " + ", ".join(
+        f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
     for g in gens:
         print(f"  {g}: exact set on library cases " + ", ".join(
             f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
