@@ -151,6 +151,7 @@ def _maybe_xfail(reason):
     return [pytest.mark.xfail(reason=reason, strict=True)] if reason else []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=_maybe_xfail(SINGLE[e][0])) for e in SINGLE])
 def test_readme_claim_on_gen_impact_the_hidden_effect_is_recommended_and_cuts_the_error_in_half(
         tmp_path, capsys, effect):
@@ -161,23 +162,27 @@ def test_readme_claim_on_gen_impact_the_hidden_effect_is_recommended_and_cuts_th
     assert top["reduction"] >= 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=_maybe_xfail(SINGLE[e][1])) for e in SINGLE])
 def test_readme_claim_on_gen_impact_with_the_effect_added_the_error_is_near_the_noise(tmp_path, capsys, effect):
     added = run_json(tmp_path, rec((effect,), seed=15, duration_s=30.0, ratio=20.0), capsys, "--add", effect)
     assert added["rms_error_N"] <= 1.3 * added["noise_floor_N"]
 
 
+@pytest.mark.slow
 def test_readme_claim_on_gen_impact_no_hidden_effect_means_no_effect_recommended(tmp_path, capsys):
     d = run_json(tmp_path, rec((), seed=16, duration_s=30.0), capsys)
     assert not d["recommendation"]
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(reason=IMPACT_XFAIL + "; the effect-free model is not within 1.2x the noise", strict=True)
 def test_readme_claim_on_gen_impact_no_hidden_effect_leaves_an_error_within_the_noise(tmp_path, capsys):
     d = run_json(tmp_path, rec((), seed=16, duration_s=30.0), capsys)
     assert d["rms_error_N"] <= 1.2 * d["noise_floor_N"]
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(reason="combinations: coulomb + cubic_stiffness on impact data starts with hunt_crossley "
                           "(issue 12, joint selection)", strict=True)
 def test_readme_claim_on_gen_impact_two_hidden_effects_are_found_one_after_the_other(tmp_path, capsys):
