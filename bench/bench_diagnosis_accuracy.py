@@ -9,15 +9,15 @@ Records: record i (0 ≤ i < n) comes from generator ``generators[i % len]`` wit
 seed ``seed·1_000_003 + i``; its case (which effects, how large) is drawn from
 that seed, so a record is the same in every run whatever ``--jobs``:
 
-* ``sim``: the project's simulator (``common.simulation`` on the ``quick``
+* ``sim``: the project's simulator (``common.app.lockstep`` on the ``quick``
   scenario, 1 s delay), hidden effects coulomb, hunt_crossley,
   cubic_stiffness, quadratic_damping; random m/b/k, noise, encoder; 20–60 s.
-* ``csvgen``: ``tests/csvgen.py`` (position-driven tool, block with a detent),
+* ``csvgen``: ``tests/helpers/csvgen.py`` (position-driven tool, block with a detent),
   random m/b/k/noise/encoder/duration; library effects except stribeck,
   outside: layered (its ``extra_force``) and drift (added to the force).
-* ``impact``: ``tests/gen_impact.py`` (PD arm, stiff contact, impacts,
+* ``impact``: ``tests/helpers/gen_impact.py`` (PD arm, stiff contact, impacts,
   bounces), every library effect and the four outside ones.
-* ``holdout``: ``tests/gen_holdout.py``; the HOLD-OUT: read only its aggregate
+* ``holdout``: ``tests/helpers/gen_holdout.py``; the HOLD-OUT: read only its aggregate
   line, never its records, while tuning (see its docstring).
 
 Cases: effect-free, one library effect, two, three (distinct, drawn uniformly
@@ -102,10 +102,12 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
+from common.app import lockstep as SIM  # noqa: E402
+from common.app import scenario as S  # noqa: E402
+from tests.helpers import csvgen, gen_holdout, gen_impact  # noqa: E402
 
 LIB = ("coulomb", "stribeck", "hunt_crossley", "cubic_stiffness", "quadratic_damping", "preload", "force_delay",
        "contact_position")
@@ -155,9 +157,6 @@ def _rms(a):
 
 
 def make_sim(rng, seed, effects):
-    from common import scenario as S
-    from common import simulation as SIM
-
     noise = _logu(rng, 0.02, 0.2)
     k = _logu(rng, 250.0, 2000.0)
     m = _logu(rng, 0.1, 1.0)
@@ -187,8 +186,6 @@ def make_sim(rng, seed, effects):
 
 
 def make_csvgen(rng, seed, effects):
-    import csvgen
-
     noise = _logu(rng, 0.02, 0.2)
     k = _logu(rng, 300.0, 3000.0)
     m = _logu(rng, 0.1, 1.0)
@@ -254,8 +251,6 @@ def make_csvgen(rng, seed, effects):
 
 
 def make_impact(rng, seed, effects):
-    import gen_impact
-
     r = gen_impact.generate(effects, seed=int(seed % 2**31))
     scale = {}
     if "contact_position" in effects:
@@ -264,8 +259,6 @@ def make_impact(rng, seed, effects):
 
 
 def make_holdout(rng, seed, effects):
-    import gen_holdout
-
     r = gen_holdout.generate(effects, seed=int(seed % 2**31))
     scale = {}
     if "contact_position" in effects:

@@ -18,10 +18,16 @@ JSON-able result (the CLI's ``--json`` fields that the console shows).
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import threading
 import time
 
-from common import rt
+import numpy as np
+
+from common import diagnosis as D
+from common.diagnosis.summary import result_json
+from common.shell import effects
+from common.shell import runtime as rt
 
 __all__ = ["LiveDiagnosis", "diagnose_arrays"]
 
@@ -30,11 +36,6 @@ MAX_CANDIDATES = 6
 
 def diagnose_arrays(t, x, f, model_specs) -> dict:
     """One diagnosis of (t, x, f) against ``model_specs``; a compact, JSON-able dict (or ``{"error": ...}``)."""
-    import numpy as np
-
-    from common import diagnosis as D
-    from common import diagnose_cli
-
     t0 = time.perf_counter()
     t = np.asarray(t, float)
     x = np.asarray(x, float)
@@ -46,7 +47,7 @@ def diagnose_arrays(t, x, f, model_specs) -> dict:
         dg = D.diagnose(prep, model=list(model_specs))
     except ValueError as e:
         return {**base, "error": str(e), "elapsed_s": round(time.perf_counter() - t0, 3)}
-    r = diagnose_cli.result_json(dg, "live", None, {})
+    r = result_json(dg, "live", None, {})
     keep = ("samples", "dt_s", "duration_s", "model", "specs", "equation", "parameters", "units", "implausible",
             "rms_error_N", "nrmse", "noise_floor_N", "contact_episodes", "contact_samples", "phase_summary",
             "findings", "largest_errors", "recommendation", "recommendation_text", "notes")
@@ -68,8 +69,9 @@ def _diagnose_job(job) -> dict:
         return {"error": f"{type(e).__name__}: {e}", "samples": len(t), "model": list(specs)}
 
 
-def _child(conn) -> None:  # pragma: no cover - runs in the child process
+def _child(conn, effects_files=()) -> None:  # pragma: no cover - runs in the child process
     rt.child_setup(10)
+    effects.load_effects_files(effects_files)  # the same user terms as the master (checked there at start-up)
     rt.serve_child(conn, _diagnose_job)
 
 
@@ -77,7 +79,8 @@ class LiveDiagnosis:
     """Every ``every_s`` s: ``get_data()`` -> diagnosis in a child process -> ``on_result(dict)``."""
 
     def __init__(self, get_data, on_result, *, every_s: float = 5.0, min_samples: int = 200, log=None,
-                 timeout_s: float = 60.0):
+                 timeout_s: float = 60.0, effects_files=()):
+        self.effects_files = tuple(str(f) for f in effects_files)
         self.get_data = get_data
         self.on_result = on_result
         self.every_s = float(every_s)
@@ -103,11 +106,9 @@ class LiveDiagnosis:
     def _ensure_child(self):
         if self._proc is not None and self._proc.is_alive():
             return
-        import multiprocessing as mp
-
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_child, args=(child,), name="diagnosis", daemon=True)
+        self._proc = ctx.Process(target=_child, args=(child, self.effects_files), name="diagnosis", daemon=True)
         self._proc.start()
         child.close()
         self._conn = parent
@@ -153,6 +154,12 @@ class LiveDiagnosis:
         p, c = self._proc, self._conn
         self._proc = self._conn = None
         rt.stop_child(p, c, join_s=1.0)
+
+    def __enter__(self) -> "LiveDiagnosis":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def close(self) -> None:
         self._stop.set()

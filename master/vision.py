@@ -46,6 +46,12 @@ from itertools import combinations
 import cv2
 import numpy as np
 
+from common.jpeg import (EMPTY, FAULTS, NOT_JPEG, STALE, TOO_LARGE, TRUNCATED, UNDECODABLE, WRONG_SIZE,  # noqa: F401
+                         FrameError, decode_frame, jpeg_dimensions)
+from common.scene import CalibrationTarget, SceneGeometry
+
+from . import homography as _homography
+
 __all__ = [
     "FAULTS", "EMPTY", "NOT_JPEG", "TRUNCATED", "UNDECODABLE", "WRONG_SIZE", "TOO_LARGE", "STALE",
     "FrameError", "jpeg_dimensions", "decode_frame",
@@ -54,150 +60,6 @@ __all__ = [
     "LIVE_COLOR", "PREDICTED_COLOR", "draw_overlay", "fuse", "overlay_error",
     "PredictionHistory", "SlaveClockMap", "VisionFrame", "FrameIntake",
 ]
-
-# ---------------------------------------------------------------------------------------------
-# Decoding untrusted frames
-# ---------------------------------------------------------------------------------------------
-
-EMPTY = "empty"               # no bytes (or not bytes at all)
-NOT_JPEG = "not_jpeg"         # does not start with a JPEG start-of-image marker
-TRUNCATED = "truncated"       # ends before its header or before the end-of-image marker
-UNDECODABLE = "undecodable"   # malformed header, or the decoder gave up
-WRONG_SIZE = "wrong_size"     # width x height is not the expected one
-TOO_LARGE = "too_large"       # the header declares more pixels than allowed
-STALE = "stale"               # captured too long before the newest slave time known, or out of order
-FAULTS = (EMPTY, NOT_JPEG, TRUNCATED, UNDECODABLE, WRONG_SIZE, TOO_LARGE, STALE)
-
-MAX_PIXELS = 4096 * 4096
-
-
-class FrameError(ValueError):
-    """A dropped frame: ``fault`` is a code from :data:`FAULTS`, ``message`` says what is wrong."""
-
-    def __init__(self, fault: str, message: str):
-        super().__init__(fault, message)
-        self.fault = fault
-        self.message = message
-
-    def __str__(self) -> str:
-        return f"{self.fault}: {self.message}"
-
-
-# start-of-frame markers (baseline, progressive, lossless, ...); C4 (DHT), C8 (JPG), CC (DAC) are not
-_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-_STANDALONE = frozenset(range(0xD0, 0xD8)) | {0x01, 0xD8}
-
-
-def jpeg_dimensions(jpeg) -> tuple[int, int]:
-    """(height, width) from a JPEG's frame header, without decoding; :class:`FrameError` if there is none."""
-    b = bytes(jpeg) if not isinstance(jpeg, bytes) else jpeg
-    n = len(b)
-    if n == 0:
-        raise FrameError(EMPTY, "no bytes")
-    if n < 4 or b[0] != 0xFF or b[1] != 0xD8:
-        raise FrameError(NOT_JPEG, f"no JPEG start-of-image marker (first bytes {b[:4].hex()})")
-    i = 2
-    while True:
-        if i >= n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} before a frame header")
-        if b[i] != 0xFF:
-            raise FrameError(UNDECODABLE, f"expected a marker at byte {i}, found 0x{b[i]:02x}")
-        while i < n and b[i] == 0xFF:  # fill bytes
-            i += 1
-        if i >= n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} inside a marker")
-        m = b[i]
-        i += 1
-        if m in _STANDALONE:
-            continue
-        if m == 0xD9:
-            raise FrameError(UNDECODABLE, "end-of-image marker before any frame header")
-        if m == 0xDA:
-            raise FrameError(UNDECODABLE, "scan data before any frame header")
-        if i + 2 > n:
-            raise FrameError(TRUNCATED, f"ends at byte {n} inside segment 0x{m:02x}")
-        length = (b[i] << 8) | b[i + 1]
-        if length < 2:
-            raise FrameError(UNDECODABLE, f"segment 0x{m:02x} has length {length}")
-        if m in _SOF:
-            if i + 7 > n:
-                raise FrameError(TRUNCATED, f"ends at byte {n} inside the frame header")
-            h = (b[i + 3] << 8) | b[i + 4]
-            w = (b[i + 5] << 8) | b[i + 6]
-            if h == 0 or w == 0:
-                raise FrameError(UNDECODABLE, f"frame header declares {w}x{h}")
-            return h, w
-        i += length
-
-
-def decode_frame(jpeg, expected_shape=None, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
-    """Untrusted JPEG bytes -> BGR uint8 image (H, W, 3); :class:`FrameError` if it must be dropped.
-
-    ``expected_shape``: (height, width[, 3]) the frame must have, checked from
-    the header before any pixel is decoded. A frame must end with its
-    end-of-image marker (a truncated transfer is refused, not shown half-grey).
-    """
-    if not isinstance(jpeg, (bytes, bytearray, memoryview)):
-        raise FrameError(EMPTY, f"expected bytes, got {type(jpeg).__name__}")
-    h, w = jpeg_dimensions(jpeg)
-    if h * w > max_pixels:
-        raise FrameError(TOO_LARGE, f"header declares {w}x{h} = {w * h} pixels, at most {max_pixels} allowed")
-    if expected_shape is not None and (h, w) != (int(expected_shape[0]), int(expected_shape[1])):
-        raise FrameError(WRONG_SIZE, f"frame is {w}x{h}, expected {int(expected_shape[1])}x{int(expected_shape[0])}")
-    if b"\xff\xd9" not in bytes(jpeg[-32:]):
-        raise FrameError(TRUNCATED, f"no end-of-image marker in the last bytes of {len(jpeg)}")
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FrameError(UNDECODABLE, "the JPEG decoder gave up")
-    if img.shape[:2] != (h, w):  # pragma: no cover - a decoder disagreeing with the header
-        raise FrameError(UNDECODABLE, f"decoded {img.shape[1]}x{img.shape[0]}, header said {w}x{h}")
-    return img
-
-
-# ---------------------------------------------------------------------------------------------
-# Scene knowledge and calibration
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CalibrationTarget:
-    """The calibration target as printed: dots at ``x_m`` along the axis, ``below_axis_m`` under it.
-
-    Same defaults as ``slave.camera.CalibrationTarget`` (the slave site's
-    target); this is the master's copy of the target's data sheet.
-    """
-
-    x_m: tuple[float, ...] = (0.0, 0.05, 0.10)
-    below_axis_m: float = 0.05
-    radius_m: float = 0.004
-
-
-@dataclass(frozen=True)
-class SceneGeometry:
-    """Sizes the master believes for the line frame and for where to look (m)."""
-
-    block_length_m: float = 0.03
-    block_height_m: float = 0.07
-    spring_length_m: float = 0.05
-    spring_amplitude_m: float = 0.012
-    spring_coils: int = 7
-    mount_length_m: float = 0.012
-    mount_height_m: float = 0.09
-    rod_half_height_m: float = 0.005
-    pad_length_m: float = 0.015
-    pad_half_height_m: float = 0.015
-    ground_below_axis_m: float = 0.035
-
-    @property
-    def block_band_m(self) -> tuple[float, float]:
-        """Heights (y, m) where a scan along the axis crosses the block but never the arm."""
-        return self.pad_half_height_m + 0.004, self.block_height_m / 2 - 0.005
-
-    @property
-    def arm_band_m(self) -> tuple[float, float]:
-        """Heights (y, m) where a scan along the axis runs inside the rod and the tool pad."""
-        h = 0.7 * self.rod_half_height_m
-        return -h, h
 
 
 @dataclass(frozen=True)
@@ -215,14 +77,23 @@ class Calibration:
     angle_rad: float
     residual_px: float = 0.0
     marker_px: tuple = ()
+    H: tuple | None = None  # plane (x, y, 1) -> image: a perspective camera (master/homography.py); None: flat
 
     def to_px(self, x_m: float, y_m: float = 0.0) -> tuple[float, float]:
         """Axis position x_m (and height y_m) -> image (column, row) in px."""
+        if self.H is not None:
+            u, v = _homography.apply(np.array(self.H), [(x_m, y_m)])[0]
+            return float(u), float(v)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         return self.x0_px + k * (x_m * c + y_m * s), self.row_px + k * (x_m * s - y_m * c)
 
     def to_m(self, u_px: float, v_px: float | None = None) -> float:
         """Image column (and row) -> axis position, m. Without a row the point is taken on the axis."""
+        if self.H is not None:
+            H = np.array(self.H)
+            if v_px is None:
+                return _homography.axis_x_at_column(H, u_px)
+            return _homography.to_plane(np.linalg.inv(H), u_px, v_px)[0]
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         if v_px is None:
             return (u_px - self.x0_px) / (k * c)
@@ -230,6 +101,8 @@ class Calibration:
 
     def world_to_px(self, xy_m) -> np.ndarray:
         """(N, 2) world points (x, y) m -> (N, 2) image points px."""
+        if self.H is not None:
+            return _homography.apply(np.array(self.H), xy_m)
         c, s, k = math.cos(self.angle_rad), math.sin(self.angle_rad), self.px_per_m
         A = np.array([[k * c, k * s], [k * s, -k * c]])
         return np.asarray(xy_m, dtype=np.float64) @ A.T + (self.x0_px, self.row_px)
@@ -301,8 +174,10 @@ def calibrate(image: np.ndarray, target: CalibrationTarget = CalibrationTarget()
     ``hint`` (the last calibration) limits the search to where the target was,
     which is several times cheaper; without it, or if it fails, the whole
     image is searched. The dots' order along the axis is taken from the image
-    (the camera is not mounted upside down).
+    (the camera is not mounted upside down). A grid target (``rows_below_axis_m``) gives a homography.
     """
+    if target.rows_below_axis_m:
+        return _calibrate_grid(image, target, max_residual_px=max_residual_px)
     if hint is not None:
         found = _calibrate_in(image, target, hint, max_angle_rad, max_residual_px)
         if found is not None:
@@ -372,6 +247,53 @@ def _calibrate_in(image, target, hint, max_angle_rad, max_residual_px) -> Calibr
     P0 = A + d * k * np.array([math.sin(a), -math.cos(a)])
     return Calibration(px_per_m=k, x0_px=float(P0[0]), row_px=float(P0[1]), angle_rad=a, residual_px=res,
                        marker_px=tuple((float(p[0]), float(p[1])) for p in pts))
+
+
+def _calibrate_grid(image: np.ndarray, target, *, max_residual_px: float = 1.0) -> "Calibration | None":
+    """A :class:`Calibration` with the homography from a grid target (master/homography.py), or None."""
+    gray = _gray(image)
+    cands = _dot_candidates(gray, 0, 0)
+    world = _homography.grid_points(target)
+    n_cols = len(target.x_m)
+    n_rows = len(world) // n_cols
+    n = len(world)
+    if len(cands) < n:
+        return None
+    if len(cands) > _homography.MAX_CANDIDATES:  # the target's dots share a radius
+        med = float(np.median([c[2] for c in cands]))
+        cands = sorted(cands, key=lambda c: abs(c[2] - med))[:_homography.MAX_CANDIDATES]
+    best = None
+    for combo in combinations(cands, n):
+        radii = [c[2] for c in combo]
+        if max(radii) > 1.6 * min(radii):
+            continue
+        ordered = _homography.order_grid(combo, n_rows, n_cols)
+        if ordered is None:
+            continue
+        H, res = _homography.fit(world, np.array([(c[0], c[1]) for c in ordered]))
+        if H is None or res > 3.0 * max_residual_px:
+            continue
+        if best is None or res < best[0]:
+            best = (res, ordered)
+    if best is None:
+        return None
+    refined = []
+    for u, v, r in best[1]:
+        c = _refine_centre(gray, u, v, r)
+        if c is None:
+            return None
+        refined.append(c)
+    pts = np.array(refined)
+    H, res = _homography.fit(world, pts)
+    if H is None or res > max_residual_px:
+        return None
+    xs = sorted(target.x_m)
+    u0, v0, k, a = _homography.local_frame(H, 0.5 * (xs[0] + xs[-1]))
+    if not (math.isfinite(k) and k > 0 and abs(a) < 0.5 * math.pi):
+        return None  # +x must run left to right in the image (the camera is not mounted upside down)
+    x0_px, row_px = (float(c) for c in _homography.apply(H, [(0.0, 0.0)])[0])
+    return Calibration(px_per_m=k, x0_px=x0_px, row_px=row_px, angle_rad=a, residual_px=res,
+                       marker_px=tuple((float(p[0]), float(p[1])) for p in pts), H=tuple(map(tuple, H)))
 
 
 class Calibrator:
@@ -445,6 +367,8 @@ def _strip(image: np.ndarray, calib: Calibration, y_lo_m: float, y_hi_m: float):
 
     Returns (strip (rows, cols, 3) float32, x of column 0 (m), first valid column, end valid column).
     """
+    if calib.H is not None:
+        return _homography.strip(image, calib, y_lo_m, y_hi_m)
     H, W = image.shape[:2]
     k = calib.px_per_m
     c, s = math.cos(calib.angle_rad), math.sin(calib.angle_rad)
