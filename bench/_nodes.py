@@ -6,7 +6,6 @@ import json
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -16,6 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from common.app.processes import NodeProcess, free_ports  # noqa: E402,F401  (free_ports: for the benchmarks)
 
 
 def emit(d: dict) -> None:
@@ -27,56 +28,29 @@ def machine() -> dict:
             "load1": round(os.getloadavg()[0], 2)}
 
 
-def free_ports(n: int) -> list[int]:
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
+class Node(NodeProcess):
+    """A node for a benchmark: ``--stats`` to ``workdir/NAME.json``, no recording unless asked."""
 
-
-class Node:
     def __init__(self, role: str, args: list[str], workdir: Path, name: str | None = None):
-        self.name = name or role
-        self.stats_path = workdir / f"{self.name}.json"
-        self.log_path = workdir / f"{self.name}.log"
-        self._log = open(self.log_path, "w")
+        name = name or role
+        self.stats_path = workdir / f"{name}.json"
         if role in ("slave", "master") and "--record" not in args:
             args = [*args, "--no-record"]  # the nodes record by default; the figures here are without, unless asked
-        self.proc = subprocess.Popen([sys.executable, "-m", "common.app.cli", role, *args, "--stats", str(self.stats_path)],
-                                     cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        super().__init__(role, [*args, "--stats", str(self.stats_path)], workdir / f"{name}.log", name=name, cwd=ROOT)
 
     def running(self) -> bool:
-        return "running" in self.log_path.read_text(errors="replace")
+        return "running" in self.text()
 
     def reset_stats(self) -> None:
         self.proc.send_signal(signal.SIGUSR1)
 
     def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        self._log.close()
+        """SIGINT, wait (30 s), then its ``--stats`` summary (or the log's tail as ``error``)."""
+        super().stop(timeout_s=30.0)
         try:
             return json.loads(self.stats_path.read_text())
         except (OSError, ValueError):
-            return {"error": self.log_path.read_text(errors="replace")[-2000:]}
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        if not self._log.closed:
-            self._log.close()
+            return {"error": self.text()[-2000:]}
 
 
 BARE_LOOP = r"""

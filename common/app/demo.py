@@ -37,15 +37,14 @@ http://127.0.0.1:8765/ (``--console PORT``; a free port if that one is taken;
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from common.app import build, scenario as scenario_mod
+from common.app.processes import NodeProcess, free_ports
 from master.virtual_model import CORRECTIONS
 
 
@@ -78,87 +77,11 @@ def add_arguments(p) -> None:
                         "docker compose run); the delay is read from netem's stats there")
 
 
-def free_ports(n: int) -> list[int]:
-    socks, ports = [], []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-            ports.append(s.getsockname()[1])
-    finally:
-        for s in socks:
-            s.close()
-    return ports
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child
-    """Linux: the child gets SIGTERM if the demo dies (even by SIGKILL)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
-
-
-class Node:
-    """One child process: ``python -m common.app.cli ROLE ...``, stderr to a log file."""
+class Node(NodeProcess):
+    """One node of the demo: dies with the demo, in its own session (the demo stops the nodes in order)."""
 
     def __init__(self, role: str, argv: list[str], log_path: Path):
-        self.role = role
-        self.argv = [sys.executable, "-m", "common.app.cli", role, *argv]
-        self.log_path = log_path
-        self._log = open(log_path, "w")
-        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, preexec_fn=_die_with_parent if os.name == "posix" else None,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
-
-    def wait_for_line(self, text: str, timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if self.proc.poll() is not None:
-                return False
-            try:
-                if text in self.log_path.read_text(errors="replace"):
-                    return True
-            except OSError:
-                pass
-            time.sleep(0.05)
-        return False
-
-    def last_line(self, prefix: str) -> str:
-        try:
-            with open(self.log_path, "rb") as f:
-                f.seek(0, 2)
-                size = f.tell()
-                f.seek(max(0, size - 4096))
-                lines = f.read().decode(errors="replace").splitlines()
-        except OSError:
-            return ""
-        for ln in reversed(lines):
-            if ln.startswith(prefix):
-                return ln
-        return ""
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        p = self.proc
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGINT)
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-        self._log.close()
-        return p.returncode
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=5)
-        if not self._log.closed:
-            self._log.close()
+        super().__init__(role, argv, log_path, die_with_parent=True, new_session=True)
 
 
 def console_port(want: int, bind: str = "127.0.0.1") -> int:
