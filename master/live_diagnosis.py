@@ -43,7 +43,9 @@ def diagnose_arrays(t, x, f, model_specs) -> dict:
             "model": list(model_specs)}
     try:
         prep = D.prepare(t, x, f)
-        dg = D.diagnose(prep, model=list(model_specs))
+        # only what the console can apply (a term of the slave's model): no contact_position, no force_delay
+        lib = [n for n in D.default_library() if n not in D.special_effects()]
+        dg = D.diagnose(prep, model=list(model_specs), library=lib)
     except ValueError as e:
         return {**base, "error": str(e), "elapsed_s": round(time.perf_counter() - t0, 3)}
     r = diagnose_cli.result_json(dg, "live", None, {})
