@@ -71,6 +71,7 @@ class Term:
     spec: str = ""
     excitation: tuple[float, ...] = ()
     args: dict = field(default_factory=dict)
+    context: bool = False   # regressor(x, xd, xdd, ctx): also gets time and the contact episode (offline only)
 
     def __post_init__(self) -> None:
         k = len(self.params)
@@ -87,10 +88,16 @@ class Term:
     def n_params(self) -> int:
         return len(self.params)
 
-    def columns(self, x, xd, xdd) -> np.ndarray:
-        """Regressor columns, shape (len(x), n_params)."""
+    def columns(self, x, xd, xdd, ctx=None) -> np.ndarray:
+        """Regressor columns, shape (len(x), n_params); ``ctx`` (time, contact episode) for ``context`` terms."""
         x = np.asarray(x, dtype=float)
-        out = np.asarray(self.regressor(x, np.asarray(xd, dtype=float), np.asarray(xdd, dtype=float)), dtype=float)
+        args = (x, np.asarray(xd, dtype=float), np.asarray(xdd, dtype=float))
+        if self.context:
+            if ctx is None:
+                raise ValueError(f"term {self.name!r} needs time and the contact episode: only the offline "
+                                 "diagnosis (teleop diagnose) gives them")
+            args = args + (ctx,)
+        out = np.asarray(self.regressor(*args), dtype=float)
         if out.ndim == 1:
             out = out[:, None]
         return out.reshape(len(x), self.n_params)

@@ -330,12 +330,15 @@ def test_mcap_recording_state_topic_is_read(tmp_path, capsys):
     assert json.loads(out)["recommendation"] == "coulomb"
 
 
-def test_an_object_touched_away_from_its_rest_position_is_found_as_contact_position():
+def test_an_object_touched_away_from_its_rest_position_gets_one_rest_position_in_the_fit_not_an_effect():
+    # the contact geometry is part of every fit (issue 12): the model is fitted with one rest position for all
+    # contacts, found where the block rests, and no effect is recommended for what is geometry
     dg = diagnosis(["displaced_rest"])
-    top = dg.candidates[0]
-    assert top.effect == "contact_position" and dg.recommendation == "contact_position"
-    assert top.parameters["contact_position_m"] == pytest.approx(0.05, abs=2e-5)   # the block's rest position
-    assert top.rms_error_N <= 1.5 * dg.noise_floor_N
+    assert dg.fit.state.rest_position_m == pytest.approx(0.05, abs=2e-5)   # the block's rest position
+    assert dg.fit.rms_error_N <= 1.5 * dg.noise_floor_N
+    assert dg.recommendation is None and dg.recommended_set == []
+    assert any("one rest position" in n for n in dg.notes)
+    assert all(c.effect != "contact_position" for c in dg.candidates)
 
 
 def test_impact_spikes_at_contact_are_reported_and_left_out_of_the_fit():

@@ -21,6 +21,7 @@ tried replacing stiffness+damping), :class:`ForceDelay` (sensor lag d) and
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Sequence
 
@@ -28,10 +29,10 @@ import numpy as np
 
 from common import terms as T
 
-from .engine import as_episode_array, rms_of, soft_contact
+from .engine import as_episode_array, grid_search, rms_of, soft_contact
 from .records import HC_N_RANGE, Candidate, ModelState
 
-__all__ = ["EFFECTS", "Effect", "Terms", "HuntCrossley", "ForceDelay", "ContactPosition", "effect_for_name",
+__all__ = ["EFFECTS", "Effect", "Terms", "Shaped", "HuntCrossley", "ForceDelay", "ContactPosition", "effect_for_name",
            "effect_for_spec", "special_effects", "split_specs", "parse_delay", "state_from_specs"]
 
 
@@ -125,6 +126,13 @@ class Effect:
     def retune(self, s, st: ModelState, model, terms):
         return st, model, terms
 
+    def without(self, st: ModelState, name: str):
+        """``st`` with this effect taken out again (None: cannot be)."""
+        specs = [x for x in st.specs if T.parse_spec(x).name != name]
+        if len(specs) == len(st.specs) or not specs:
+            return None
+        return ModelState(specs, st.contact_shift_m, st.force_delay_s, st.free, st.rest_position_m)
+
     def dependence(self, s, cand: Candidate) -> set:
         from .verdict import dependence
         return dependence(T.parse_spec(cand.spec), s.x0, s.v0, s.a0)
@@ -136,7 +144,7 @@ class Terms(Effect):
     kind = "term"
 
     def claims_name(self, name):
-        return name not in ("hunt_crossley", "force_delay", "contact_position")
+        return name not in ("hunt_crossley", "force_delay", "contact_position") and name not in Shaped.GRIDS
 
     def claims_spec(self, spec):
         return (spec.strip() != "contact_position" and parse_delay(spec) is None
@@ -187,6 +195,90 @@ class Terms(Effect):
             out.append(s.finish(current, term.name, term.spec, self.kind, "added", [], res, theta, pred, model,
                                 ns, {}, {}, term.params, term.n_params, []))
         return out
+
+
+class Shaped(Effect):
+    """A friction term whose shape parameters are fitted too: coulomb's v_s, stribeck's v_s and v_c.
+
+    The smoothing speed of tanh(ẋ/v_s) decides how the friction force
+    reverses; a fixed v_s that is off makes the rest of the model absorb the
+    difference (the damping, mostly). Searched like hunt_crossley's n: a grid
+    in log v (coarse, fine, parabolic refinement) on the training folds of the
+    decimated contact samples, so the held-out error stays held out; searched
+    again whenever the model is refitted. ``--add coulomb(v_s=0.001)`` fixes it.
+    """
+
+    kind = "shaped"
+    retune_order = 0.5
+    GRIDS = {"coulomb": {"v_s": (2.5e-4, 1.6e-2, 7)}, "stribeck": {"v_s": (2e-3, 6.4e-2, 6), "v_c": (2.5e-4, 8e-3, 6)}}
+
+    def claims_name(self, name):
+        return name in self.GRIDS
+
+    def claims_spec(self, spec):
+        return "(" not in spec and spec.strip() in self.GRIDS
+
+    def plan_library(self, s, st, name):
+        return name
+
+    def plan_add(self, s, st, spec):
+        if spec.strip() in set(T.parse_spec(x).name for x in st.specs):
+            raise ValueError(f"{spec.strip()} is already in the model")
+        return spec.strip()
+
+    @staticmethod
+    def _term(name, keys, pt):
+        return T.parse_spec(f"{name}(" + ", ".join(f"{k}={math.exp(v):.4g}" for k, v in zip(keys, pt)) + ")")
+
+    def search(self, s, name, kept, st):
+        """Per-fold and all-data shape points (log values) for ``name`` added to ``kept``."""
+        e = s.eng
+        keys = list(self.GRIDS[name])
+        grids = [np.log(np.geomspace(*self.GRIDS[name][k])) for k in keys]
+        xe, xd, xdd = e.state_arrays(st, where=e.sub)
+        y_s = e.y[e.sub]
+        cols = list(range(sum(t.n_params for t in kept) + 1))
+
+        def evaluate(pt):
+            A = e.columns(kept + [self._term(name, keys, pt)], xe, xd, xdd)
+            G, b, yy = e.grams(A, y_s, e.sub_slices)
+            return e.train_sse(G, b, yy, cols)
+
+        return keys, grid_search(e, evaluate, grids)
+
+    def evaluate(self, s, st, current, model_terms, plans):
+        out = []
+        for name in dict.fromkeys(plans):
+            s.progress(f"{name}: search over its shape ({', '.join(self.GRIDS[name])})", None)
+            keys, pts = self.search(s, name, model_terms, st)
+            terms_k = [model_terms + [self._term(name, keys, p)] for p in pts]
+            res = s.cv_per_fold(lambda k: terms_k[k], st)
+            term = terms_k[-1][-1]
+            model = T.Model(model_terms + [term])
+            theta, pred = s.fit_all(model.terms, st)
+            free = tuple(sorted(set(st.free) | {name}))
+            ns = ModelState(specs=st.specs + [term.spec], contact_shift_m=st.contact_shift_m,
+                            force_delay_s=st.force_delay_s, free=free, rest_position_m=st.rest_position_m)
+            extra = {k: float(math.exp(v)) for k, v in zip(keys, pts[-1])}
+            notes = [", ".join(f"{k} = {v * 1e3:.3g} mm/s" for k, v in extra.items()) + " fitted (shape of the "
+                     "friction's reversal)"]
+            out.append(s.finish(current, name, term.spec, self.kind, "added", [], res, theta, pred, model, ns,
+                                extra, {k: "m/s" for k in keys}, term.params, term.n_params + len(keys), notes))
+        return out
+
+    def retune(self, s, st, model, terms):
+        names = [t.name for t in terms]
+        for name in self.GRIDS:
+            if name in st.free and name in names:
+                i = names.index(name)
+                kept = terms[:i] + terms[i + 1:]
+                keys, pts = self.search(s, name, kept, st)
+                new = self._term(name, keys, pts[-1])
+                terms = terms[:i] + [new] + terms[i + 1:]
+                st = ModelState([t.spec for t in terms], st.contact_shift_m, st.force_delay_s, st.free,
+                                st.rest_position_m)
+        model = T.Model([t.spec for t in terms])
+        return st, model, list(model.terms)
 
 
 class HuntCrossley(Effect):
@@ -337,6 +429,12 @@ class ForceDelay(Effect):
             st = ModelState(st.specs, st.contact_shift_m, d, st.free, st.rest_position_m)
         return st, model, terms
 
+    def without(self, st, name):
+        if not st.force_delay_s:
+            return None
+        return ModelState(list(st.specs), st.contact_shift_m, 0.0, tuple(f for f in st.free if f != "force_delay"),
+                          st.rest_position_m)
+
     def dependence(self, s, cand):
         return {"x", "v", "a"}
 
@@ -398,8 +496,9 @@ class ContactPosition(Effect):
         pts, shifts = s.contact_search(terms, st)
         sh = [shifts(p[0]) for p in pts]
         res = s.cv_per_fold(lambda k: terms, st, shifts=sh[:-1])
-        theta, _ = s.fit_all(terms, ModelState(st.specs, sh[-1], st.force_delay_s))
-        bad = T.Model(terms).implausible(theta)
+        st_c = ModelState(st.specs, sh[-1], st.force_delay_s)
+        theta, _ = s.fit_all(terms, st_c)
+        bad = s.implausible(T.Model(terms), theta, st_c)
         return {"rms_error_N": rms_of(res), "contact_position_m": float(pts[-1][0]), "plausible": not bad}
 
     def retune(self, s, st, model, terms):
@@ -409,12 +508,18 @@ class ContactPosition(Effect):
             st = ModelState(st.specs, shifts(pts[-1][0]), st.force_delay_s, st.free, pts[-1][0])
         return st, model, terms
 
+    def without(self, st, name):
+        if st.rest_position_m is None:
+            return None
+        return ModelState(list(st.specs), 0.0, st.force_delay_s, tuple(f for f in st.free if f != "contact_position"),
+                          None)
+
     def dependence(self, s, cand):
         return set()
 
 
 # evaluation order (the order candidates are listed in before ranking)
-EFFECTS: tuple = (Terms(), HuntCrossley(), ForceDelay(), ContactPosition())
+EFFECTS: tuple = (Terms(), Shaped(), HuntCrossley(), ForceDelay(), ContactPosition())
 
 
 def effect_for_name(name: str) -> Effect:
@@ -426,7 +531,7 @@ def effect_for_name(name: str) -> Effect:
 
 def effect_for_spec(spec: str) -> Effect:
     """The effect an ``--add`` spec belongs to (ValueError for an unknown term)."""
-    for eff in (EFFECTS[3], EFFECTS[2], EFFECTS[1], EFFECTS[0]):
+    for eff in (EFFECTS[4], EFFECTS[3], EFFECTS[1], EFFECTS[2], EFFECTS[0]):
         if eff.claims_spec(spec):
             return eff
     raise ValueError(f"unknown effect {spec!r}")

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .records import FREE, PHASES, ModelState, Prepared
+from .records import FREE, PHASES, ContactContext, ModelState, Prepared
 
 
 class Engine:
@@ -45,6 +45,7 @@ class Engine:
         self.t_on = np.array([e.t_on_s for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.xc_ep = np.array([e.contact_position_m for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
+        self._ctx = None
         self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
 
     # -- states -------------------------------------------------------------
@@ -73,13 +74,26 @@ class Engine:
         return xs - xc + dl, xds, xdds
 
     # -- columns ------------------------------------------------------------
-    @staticmethod
-    def columns(term_list, xe, xd, xdd):
+    def context(self, m: int):
+        """The contact context of the contact samples (m == n) or of the search subset (m == len(sub))."""
+        if self._ctx is None:
+            ep = self.ep_of if self.ep_of is not None else np.zeros(self.n, dtype=np.int64)
+            t_on = self.t_on[ep] if len(self.t_on) else np.zeros(self.n)
+            xc = self.xc_ep[ep] if len(self.xc_ep) else np.zeros(self.n)
+            self._ctx = ContactContext(self.t, ep, t_on, self.t - t_on, xc)
+        if m == self.n:
+            return self._ctx
+        if m == len(self.sub):
+            return self._ctx.take(self.sub)
+        return None
+
+    def columns(self, term_list, xe, xd, xdd):
         q = sum(t.n_params for t in term_list)
         out = np.empty((len(xe), q))
         j = 0
         for t in term_list:
-            out[:, j:j + t.n_params] = t.columns(xe, xd, xdd)
+            ctx = self.context(len(xe)) if t.context else None
+            out[:, j:j + t.n_params] = t.columns(xe, xd, xdd, ctx)
             j += t.n_params
         return out
 

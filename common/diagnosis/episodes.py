@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from .derivatives import odd_window, savgol, sg_matrix
-from .records import FREE, GUARD, HOLD, LOAD, ONSET, RELEASE, REV, UNLOAD, Episode, Prepared
+from .records import FREE, GUARD, HOLD, IMPACT, LOAD, ONSET, RELEASE, REV, UNLOAD, Episode, Prepared
 
 __all__ = ["prepare", "label_phases"]
 
@@ -190,6 +190,97 @@ def label_phases(xe, xd, f_s, episodes, dt, v_th):
     return lab
 
 
+def sensor_drift(t, f, free, floor, min_s=0.1):
+    """A drifting force-sensor bias, seen in free motion: None, or the bias at every sample.
+
+    In free motion the sensor reads its bias and noise only. The means of the
+    free-motion stretches (each at least 0.1 s) are compared with what the
+    noise allows: a drift is a spread of those means with χ²/dof > 16 (each
+    mean ~4 standard errors off) that is also at least the noise floor from
+    end to end. The bias is then the piecewise-linear interpolation of the
+    stretch means at their mid-times (flat beyond the first and last).
+    """
+    s, e = _runs(free)
+    dt = float(np.median(np.diff(t[:100]))) if len(t) > 1 else 1.0
+    ok = (e - s) * dt >= min_s
+    s, e = s[ok], e[ok]
+    if len(s) < 3 or not floor > 0:
+        return None
+    cs = np.concatenate([[0.0], np.cumsum(f)])
+    n_i = (e - s).astype(float)
+    m_i = (cs[e] - cs[s]) / n_i
+    tc = 0.5 * (t[s] + t[e - 1])
+    mbar = float(np.sum(n_i * m_i) / np.sum(n_i))
+    chi = float(np.sum(n_i * (m_i - mbar) ** 2) / floor ** 2) / (len(s) - 1)
+    if chi <= 16.0 or float(np.ptp(m_i)) < floor:
+        return None
+    return np.interp(t, tc, m_i)
+
+
+def impact_transients(f, episodes, dt, noise, cap_s=0.2, start_s=0.03, quiet_s=0.02):
+    """Impact transients: ringing after the force step (a stiff contact with a mass behind it), and after
+    any other jolt in contact (a sudden stop at the start of a hold, the start of a retraction).
+
+    The force's high-pass part h = f − SG₂₁(f) (cubic Savitzky–Golay, 21 ms:
+    everything above ~60 Hz) carries white sensor noise of σ_h = σ·√(1 − h₀)
+    and, after a jolt, ringing at the contact's own frequency. Its envelope
+    (RMS over 10 ms) is compared with σ_h: a stretch where it exceeds 3 σ_h is
+    a transient when h changes sign at least 3 times among its samples beyond
+    3 σ_h (ringing; a force step — friction reversing, a damper at contact —
+    leaves one or two lobes and is a model effect, not a transient). It ends
+    where the envelope stays under 1.5 σ_h for 20 ms (at most 200 ms); one that
+    starts within 30 ms of a contact's start is that contact's impact and is
+    counted from the start. A smooth model cannot follow ringing, so it is left
+    out of the fit, of the held-out errors and of the thresholds, and reported
+    on its own. Returns (mask, impact duration per episode in ms, RMS of h over
+    all transients).
+    """
+    n = len(f)
+    mask = np.zeros(n, dtype=bool)
+    if not episodes or not noise > 0:
+        return mask, [0.0] * len(episodes), 0.0
+    w = odd_window(0.021 / dt, 7)
+    h0 = float(sg_matrix(w, 3)[0][w // 2])
+    hf = f - savgol(f, w, 3, 0)
+    sig = noise * math.sqrt(max(1.0 - h0, 1e-6))
+    r = max(3, int(round(0.01 / dt)))
+    cs = np.concatenate([[0.0], np.cumsum(hf * hf)])
+    i = np.arange(n)
+    lo = np.maximum(i - r // 2, 0)
+    hi = np.minimum(i + r - r // 2, n)
+    env = np.sqrt((cs[hi] - cs[lo]) / np.maximum(hi - lo, 1))
+    cap = max(1, int(round(cap_s / dt)))
+    early = max(1, int(round(start_s / dt)))
+    quiet = max(2, int(round(quiet_s / dt)))
+    big = np.abs(hf) > 3.0 * sig
+    sgn = np.sign(hf)
+    durs = []
+    for ep in episodes:
+        seg_env = env[ep.i0:ep.i1]
+        starts, ends = _runs(seg_env > 3.0 * sig)
+        imp = 0.0
+        last_end = -1
+        for s0, e0 in zip(starts.tolist(), ends.tolist()):
+            if s0 < last_end:
+                continue
+            a, b = ep.i0 + s0, ep.i0 + e0
+            sb = sgn[a:b][big[a:b]]
+            if len(sb) < 4 or int(np.sum(sb[1:] != sb[:-1])) < 3:
+                continue
+            low = (seg_env[s0:s0 + cap] < 1.5 * sig).astype(np.int64)
+            run = np.convolve(low, np.ones(quiet, dtype=np.int64), mode="full")[quiet - 1:]
+            ok = np.flatnonzero((run >= quiet) & (np.arange(len(low)) >= e0 - s0))
+            end = s0 + (int(ok[0]) if len(ok) else len(low))
+            begin = 0 if s0 < early else max(0, s0 - r // 2)
+            mask[ep.i0 + begin:ep.i0 + end] = True
+            last_end = end
+            if begin == 0:
+                imp = end * dt * 1e3
+        durs.append(imp)
+    rms = float(math.sqrt(np.mean(hf[mask] ** 2))) if mask.any() else 0.0
+    return mask, durs, rms
+
+
 def prepare(
     t,
     x,
@@ -256,17 +347,28 @@ def prepare(
     q = float(np.quantile(f_s, 0.02))
     sig_s = max(sigma * math.sqrt(h0), 1e-12)
     f0 = float(np.median(f_s[f_s <= q + 6 * sig_s]))
+    bias = np.full(n, f0)
     guard = max(1, int(round(0.05 / dt)))
+    # a drifting bias can hide contacts or pass for one: a first look at it where the tool is retracted
+    # (the lowest 15 % of positions), before any contact is found
+    d0 = sensor_drift(t, f, (x_use <= np.quantile(x_use, 0.15)) & ~_dilate(spike, guard), sigma)
+    if d0 is not None:
+        bias = d0
     runs, short = [], []
     floor = None
-    for _ in range(2):
-        runs, short = _detect_episodes(f_s, f0, sig_s, dt)
+    drift = None
+    for it in range(4):
+        runs, short = _detect_episodes(f_s, bias, sig_s, dt)
         free = _free_mask(n, runs + short, guard) & ~_dilate(spike, guard)
         sd, mean = _pooled_segment_std(f, free)
         if sd is None:
             break
         floor = sd
-        f0 = mean
+        drift = sensor_drift(t, f, free, sd)
+        bias = np.full(n, mean) if drift is None else drift
+        if it >= 1 and drift is None:
+            break
+    f0 = float(np.mean(bias))
     free = _free_mask(n, runs + short, guard) & ~_dilate(spike, guard)
     if floor is None or free.sum() < 20:
         floor = sigma
@@ -274,7 +376,12 @@ def prepare(
         notes.append("no free motion in the record: noise floor estimated from the force's high-pass residual")
     else:
         fsrc = f"free motion, {int(free.sum())} samples in {len(_runs(free)[0])} segments"
-    ft = f - f0
+    if drift is not None:
+        notes.append(f"sensor drift: the free-motion force level moves by {np.ptp(drift):.3g} N over the record "
+                     f"({drift[0]:+.3g} N at the start, {drift[-1]:+.3g} N at the end; {np.ptp(drift) / floor:.0f}x "
+                     "the noise floor): tared piecewise (linear between the free-motion stretches) before the "
+                     "contacts were found — a sensor effect, not an effect of the object")
+    ft = f - bias
 
     # --- episodes: refine both edges on the raw force, contact position at the onset
     w_pre = max(4, int(round(0.04 / dt)))
@@ -284,7 +391,7 @@ def prepare(
     for k, (i0, i1) in enumerate(runs):
         prev_end = runs[k - 1][1] if k else 0
         next_start = runs[k + 1][0] if k + 1 < len(runs) else n
-        seg = f_s[i0:i1] - f0
+        seg = f_s[i0:i1] - bias[i0:i1]
         up = np.flatnonzero(seg > 0.25 * float(seg.max()))
         lo = max(prev_end, i0 - w_pre)
         hi = min(i1, i0 + w_post, i0 + (int(up[0]) + 1 if len(up) else w_post))
@@ -305,7 +412,7 @@ def prepare(
         for (b0, b1) in short:
             if max(prev_end, i0 - w_bounce) <= b0 < i0:
                 a0 = min(a0, max(prev_end, b0 - w_pre))
-        sp = np.flatnonzero(spike[a0:i0 + w_min] & (f_raw[a0:i0 + w_min] - f0 > 0))
+        sp = np.flatnonzero(spike[a0:i0 + w_min] & (f_raw[a0:i0 + w_min] - bias[a0:i0 + w_min] > 0))
         if len(sp) and a0 + int(sp[0]) > 0:
             xc = float(x[a0 + int(sp[0]) - 1])
         inside = np.flatnonzero(x_use[lo:hi] > xc)
@@ -345,13 +452,14 @@ def prepare(
     for k, ep in enumerate(episodes):
         in_ep[ep.i0:ep.i1] = True
         ep_id[ep.i0:ep.i1] = k
-    contact = in_ep & (xe > 0) & ~spike
+    impact, impact_ms, impact_rms = impact_transients(f, episodes, dt, float(floor))
+    contact = in_ep & (xe > 0) & ~spike & ~impact
     cidx = np.flatnonzero(contact)
     spike_in = np.flatnonzero(spike & in_ep)
     if len(spike_in):
         ep_hit = len(set(ep_id[spike_in].tolist()))
         notes.append(f"{len(spike_in)} one-sample force spike{'s' if len(spike_in) > 1 else ''} in contact (up to "
-                     f"{np.max(np.abs(f_raw[spike_in] - f0)):.3g} N, "
+                     f"{np.max(np.abs(f_raw[spike_in] - bias[spike_in])):.3g} N, "
                      f"in {ep_hit} of {len(episodes)} episodes; impacts at contact?): left out of the fit and the "
                      "error, a smooth model cannot follow them")
     if short:
@@ -363,10 +471,18 @@ def prepare(
         v_th = max(0.05 * float(np.quantile(np.abs(xd[cidx]), 0.99)), 1e-9)
     else:
         v_th = 1e-9
-    labels = label_phases(xe, xd, f_s - f0, episodes, dt, v_th)
+    labels = label_phases(xe, xd, f_s - bias, episodes, dt, v_th)
     labels[~free & ~in_ep] = GUARD
     labels[in_ep & ~contact] = GUARD
     labels[spike] = GUARD
+    labels[impact & in_ep] = IMPACT
+    hit = [d for d in impact_ms if d > 0]
+    if impact.any():
+        other = int(np.sum(impact & in_ep)) - int(round(sum(hit) * 1e-3 / dt))
+        notes.append(f"impact transient: {np.median(hit) if hit else 0:.0f} ms per contact (median; in {len(hit)} of "
+                     f"{len(episodes)} contacts), {impact_rms:.3g} N RMS of ringing"
+                     + (f", and {other * dt:.2g} s of ringing after other jolts in contact" if other * dt >= 0.01 else "")
+                     + " — not a model effect: left out of the fit, the errors and the thresholds")
     if contact_position_m is None and episodes:
         notes.append(f"{len(episodes)} contact episodes; contact positions from the force step, "
                      f"{min(e.contact_position_m for e in episodes) * 1e3:.3f} to "
@@ -375,6 +491,6 @@ def prepare(
         t=t, dt_s=dt, x=x_use, xd=xd, xdd=xdd, f=ft, f_offset_N=f0, noise_floor_N=float(floor),
         noise_floor_source=fsrc, episodes=episodes, x_e=xe, contact_idx=cidx, free_mask=free,
         labels=labels, derivative_source=src, notes=notes, contact_position_given=contact_position_m is not None,
-        spike_idx=np.flatnonzero(spike), short_contacts=len(short), f_raw=f_raw - f0,
-        _ep_of_contact=ep_id[cidx],
+        spike_idx=np.flatnonzero(spike), short_contacts=len(short), f_raw=f_raw - bias,
+        _ep_of_contact=ep_id[cidx], impact_mask=impact, impact_ms=impact_ms, impact_rms_N=impact_rms,
     )

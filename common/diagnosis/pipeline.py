@@ -9,9 +9,10 @@ import numpy as np
 from common import terms as T
 
 from . import verdict as V
-from .effects import special_effects, state_from_specs
-from .records import AddStep, Diagnosis, Prepared
+from .effects import effect_for_name, special_effects, state_from_specs
+from .records import AddStep, Diagnosis, ModelState, Prepared
 from .search import Search
+from .where import where_findings
 
 __all__ = ["default_library", "diagnose", "fit_base_lstsq"]
 
@@ -40,10 +41,43 @@ def diagnose(
         raise ValueError(f"only {len(prep.contact_idx)} contact samples (force above the noise floor with x_e > 0): "
                          "not enough to fit a model")
     dg = Search(prep, folds, progress)
+    lib = list(library) if library is not None else default_library()
+    geometry = "contact_position" in lib and "contact_position" not in [a.strip() for a in add]
+    lib = [n for n in lib if n != "contact_position"] if geometry else lib
+    # the contact geometry is part of every fit, not an effect to recommend: each contact's force step (the
+    # paper's), or one rest position for all contacts. A missing effect can pass for either, so it is decided
+    # with the whole set of effects: the diagnosis with the force steps first; if one rest position fits its
+    # final model significantly better, the diagnosis with one rest position, and the lower final error wins.
+    out = _diagnose(dg, model, lib, add, None)
+    if geometry:
+        final = out.selected_fit or out.fit
+        tries = [final] + ([out.fit] if final is not out.fit else [])
+        tries += [dg.fit(c.state) for c in out.candidates[:2] if c.significant and c.reduction >= 0.10]
+        best = None
+        for f in tries:   # one rest position significantly better for this model?
+            o = _flip_geometry(dg, f)
+            if o is not None and o.rms_error_N < f.rms_error_N and dg.eng.paired_z(f.residual, o.residual) >= 2.0:
+                if best is None or o.rms_error_N < best.rms_error_N:
+                    best = o
+        if best is not None:
+            # the rest position found with the model it helps most, kept for the whole diagnosis
+            alt = _diagnose(dg, model, lib, add, best.state.rest_position_m)
+            f_alt = alt.selected_fit or alt.fit
+            if f_alt.rms_error_N < final.rms_error_N:
+                out = alt
+    return out
+
+
+def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
+    prep = dg.prep
     st = state_from_specs(list(model))
     prog = dg.progress
     prog("fitting the model", None)
     fit = dg.fit(st)
+    notes = []
+    if rest_m is not None:   # one rest position for all contacts (see diagnose)
+        fit, note = _contact_geometry(dg, fit, rest_m)
+        notes.append(note)
     base_fit = fit
     steps = []
     for eff in add:
@@ -52,20 +86,107 @@ def diagnose(
         new_fit = dg.fit(c.state)
         steps.append(AddStep(effect=eff, candidate=c, before=fit, after=new_fit))
         fit = new_fit
-    lib = list(library) if library is not None else default_library()
     cands = dg.candidates(fit.state, fit, lib)
     ranked = V.rank(dg.eng, cands, prep.noise_floor_N)
     prog("ranking and phases", None)
     noise = prep.noise_floor_N
     summary = V.phase_summary(prep, dg.eng, fit)
     rec, rec_text = V.recommend(ranked, fit, noise)
+    chosen, chain, final = _select_set(dg, fit, ranked, rec, lib, noise) if rec else ([], [], fit)
+    if chosen:
+        if chosen[0] != rec:
+            rec = chosen[0]
+        if len(chosen) > 1 or final.rms_error_N > 1.2 * noise:
+            rec_text += (f"; the whole set (forward–backward selection, each step confirmed by held-out CV): "
+                         f"{' + '.join(chosen)}, held-out error {fit.rms_error_N:.3g} → {final.rms_error_N:.3g} N "
+                         f"({final.rms_error_N / noise:.2g}x the noise floor)" if noise > 0 else "")
     return Diagnosis(
         prepared=prep, fit=fit, noise_floor_N=noise, phase_spans=V.phase_spans(prep, dg.eng, fit),
-        phase_summary=summary, findings=V.findings(summary, fit, noise),
+        phase_summary=summary, findings=V.findings(summary, fit, noise) + where_findings(prep, dg.eng, fit, noise),
         largest_spans=V.largest_spans(prep, dg.eng, fit), candidates=ranked,
         indistinguishable=V.indistinguishable(dg, ranked), recommendation=rec, recommendation_text=rec_text,
-        steps=steps, base_fit=base_fit, folds=dg.eng.K,
+        steps=steps, base_fit=base_fit, folds=dg.eng.K, recommended_set=chosen, selection=chain,
+        selected_fit=final if chosen else None, notes=notes,
     )
+
+
+def _flip_geometry(dg: Search, fit):
+    """``fit`` refitted with the other contact geometry (None where it cannot be)."""
+    eff = effect_for_name("contact_position")
+    st = fit.state
+    if st.rest_position_m is not None:
+        wo = eff.without(st, "contact_position")
+        return dg.fit(wo) if wo is not None else None
+    if not eff.offered(dg, st):
+        return None
+    c = eff.evaluate(dg, st, fit, list(T.Model(st.specs).terms), [True])[0]
+    return dg.fit(c.state) if _rest_possible(dg, c.state.rest_position_m) else None
+
+
+def _rest_possible(dg: Search, X) -> bool:
+    """A rest position beyond every contact's force step would mean force before the object is reached."""
+    xc = [ep.contact_position_m for ep in dg.prep.episodes]
+    return X is not None and bool(xc) and X <= max(xc)
+
+
+def _contact_geometry(dg: Search, fit, X: float):
+    """``fit`` refitted with one rest position X for all contacts instead of each contact's force step.
+
+    The force step gives each contact's position, which is right when the
+    object is at rest when touched and wrong after a bounce or a kick (the
+    object still moving) or when it is stuck; one rest position is right for
+    an object that returns to the same place. X was found (by
+    :func:`diagnose`) with the model it helps most and stays fixed.
+    """
+    xc = np.array([ep.contact_position_m for ep in dg.prep.episodes])
+    st = fit.state
+    ns = ModelState(list(st.specs), xc - X, st.force_delay_s, tuple(f for f in st.free if f != "contact_position"), X)
+    new = dg.fit(ns)
+    return new, (f"contact geometry: one rest position {X * 1e3:.3f} mm for all contacts fits better than each "
+                 f"contact's force step ({xc.min() * 1e3:.3f} to {xc.max() * 1e3:.3f} mm; the object was touched "
+                 "while moving or away from rest): used in every fit")
+
+
+def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
+    """Forward–backward selection of the set of effects, each step confirmed by held-out CV.
+
+    Forward: add the recommended effect (the recommendation rule of
+    :func:`verdict.recommend`: consistent over folds, ≥ 10 % of the held-out
+    error, plausible where excited), refit with every free nonlinear parameter
+    searched again, and evaluate the rest of the library against the new
+    model. Backward, after each addition: an effect chosen earlier whose
+    removal raises the held-out error by less than 2 % and not significantly
+    (paired z < 2) is dropped — the first pick of a greedy search can stand in
+    for a pair (friction for stiffness at the contact, say) until the right
+    effects are in. Stops when nothing is recommended, or after ``max_steps``.
+    Returns (names, steps, final fit).
+    """
+    chosen: list[str] = []
+    steps: list[dict] = []
+    cur, cur_ranked, cur_rec = fit, ranked, rec
+    while cur_rec and len(chosen) < max_steps:
+        c = next((x for x in cur_ranked if x.effect == cur_rec), None)
+        if c is None:
+            break
+        new = dg.fit(c.state)
+        chosen.append(c.effect)
+        steps.append({"step": "add", "effect": c.effect, "spec": c.spec, "rms_error_N": new.rms_error_N})
+        for name in chosen[:-1]:
+            st_wo = effect_for_name(name).without(new.state, name)
+            if st_wo is None:
+                continue
+            f_wo = dg.fit(st_wo)
+            if f_wo.rms_error_N <= 1.02 * new.rms_error_N and dg.eng.paired_z(f_wo.residual, new.residual) < 2.0:
+                chosen.remove(name)
+                steps.append({"step": "drop", "effect": name, "rms_error_N": f_wo.rms_error_N})
+                new = f_wo
+                break
+        cur = new
+        dg.progress(f"set selection: {' + '.join(chosen)}", None)
+        cands = dg.candidates(cur.state, cur, [n for n in lib if n not in chosen])
+        cur_ranked = V.rank(dg.eng, cands, noise)
+        cur_rec, _ = V.recommend(cur_ranked, cur, noise)
+    return chosen, steps, cur
 
 
 def fit_base_lstsq(prep: Prepared, model: Sequence[str] = T.BASE_TERMS):

@@ -9,7 +9,7 @@ import numpy as np
 from common import terms as T
 
 # phase ids (JSON) and labels (text), in display order
-PHASES = ("free_motion", "contact_onset", "loading", "hold", "unloading", "release", "velocity_reversal")
+PHASES = ("free_motion", "contact_onset", "loading", "hold", "unloading", "release", "velocity_reversal", "impact")
 PHASE_LABELS = {
     "free_motion": "free motion",
     "contact_onset": "contact onset",
@@ -18,8 +18,9 @@ PHASE_LABELS = {
     "unloading": "unloading",
     "release": "release",
     "velocity_reversal": "velocity reversals",
+    "impact": "impact transient",
 }
-FREE, ONSET, LOAD, HOLD, UNLOAD, RELEASE, REV = range(7)
+FREE, ONSET, LOAD, HOLD, UNLOAD, RELEASE, REV, IMPACT = range(8)   # impact: not modelled
 GUARD = -1  # near contact but not modelled (guard band, x_e <= 0 in an episode)
 
 HC_N_RANGE = (1.0, 3.0)
@@ -29,6 +30,25 @@ DELAY_PLAUSIBLE_S = (0.0, 0.10)
 
 # ---------------------------------------------------------------------------
 # data classes
+
+
+@dataclass
+class ContactContext:
+    """What a ``context`` user term gets besides (x, ẋ, ẍ), per sample: memory effects as plug-ins.
+
+    ``t`` time (s); ``episode`` the contact's index (0, 1, ...); ``t_on`` its
+    start (s); ``t_in`` the time since it started (s); ``x_c`` its contact
+    position (m). A relaxation term, say, decays with ``t_in``.
+    """
+
+    t: np.ndarray
+    episode: np.ndarray
+    t_on: np.ndarray
+    t_in: np.ndarray
+    x_c: np.ndarray
+
+    def take(self, where) -> "ContactContext":
+        return ContactContext(self.t[where], self.episode[where], self.t_on[where], self.t_in[where], self.x_c[where])
 
 
 @dataclass
@@ -66,6 +86,9 @@ class Prepared:
     f_raw: np.ndarray | None = None          # N, tared, spikes kept (for plots)
     short_contacts: int = 0                  # contacts under 20 ms (bounces), left out
     _ep_of_contact: np.ndarray | None = None  # episode index per contact sample
+    impact_mask: np.ndarray | None = None     # impact transients (ringing after the force step), not modelled
+    impact_ms: list = field(default_factory=list)   # impact transient per episode, ms (0: none)
+    impact_rms_N: float = 0.0                 # RMS of the ringing (high-pass force) over the transients
 
     @property
     def n(self) -> int:
@@ -182,4 +205,8 @@ class Diagnosis:
     base_fit: Fit | None = None   # the model before any --add
     folds: int = 5
     timings_s: dict = field(default_factory=dict)
+    recommended_set: list = field(default_factory=list)   # the effects the selection ends on (in order)
+    selection: list = field(default_factory=list)         # its steps: {"step": "add"|"drop", "effect", ...}
+    selected_fit: Fit | None = None                       # the model with the whole set
+    notes: list = field(default_factory=list)             # what the diagnosis decided (contact geometry)
 

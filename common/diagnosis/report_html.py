@@ -31,6 +31,7 @@ __all__ = ["write_report"]
 PHASE_COLORS = {
     "free_motion": "#bbbbbb", "contact_onset": "#d62728", "loading": "#1f77b4", "hold": "#2ca02c",
     "unloading": "#9467bd", "release": "#ff7f0e", "velocity_reversal": "#8c564b",
+    "impact": "#e377c2",
 }
 
 

@@ -53,6 +53,26 @@ class Search:
         res, theta, pred = e.cv(A)
         return self.make_fit(st, model, theta, res, pred)
 
+    def implausible(self, model, theta, st) -> list:
+        """Parameters outside their bounds, judged only where the data excite them.
+
+        A parameter whose share of the force (|θ_j|·RMS of its column on the
+        contact samples) is under the noise floor is not measured by this
+        record: its sign flips with any model error (a mass under slow presses,
+        m·ẍ ≈ 0.01 N), so it neither blocks an effect nor calls a model
+        implausible. Non-finite values are always implausible.
+        """
+        bad = model.implausible(theta)
+        if not bad:
+            return bad
+        e = self.eng
+        xe, xd, xdd = e.state_arrays(st, where=e.sub)
+        A = e.columns(list(model.terms), xe, xd, xdd)
+        contrib = np.abs(np.asarray(theta, float)) * np.sqrt(np.mean(A * A, axis=0))
+        names = list(model.param_names)
+        noise = self.prep.noise_floor_N
+        return [p for p in bad if not math.isfinite(contrib[names.index(p)]) or contrib[names.index(p)] >= noise]
+
     def make_fit(self, st, model, theta, res, pred):
         e = self.eng
         pr = e.phase_rms(res)
@@ -67,7 +87,7 @@ class Search:
         return Fit(
             state=st, param_names=list(model.param_names), theta=np.asarray(theta, float), units=units,
             equation=model.equation(theta), rms_error_N=rms, fit_rms_error_N=rms_of(e.y - pred),
-            nrmse=rms / e.frange if e.frange > 0 else float("nan"), implausible=model.implausible(theta),
+            nrmse=rms / e.frange if e.frange > 0 else float("nan"), implausible=self.implausible(model, theta, st),
             residual=res, predicted=pred, phase_rms=pr,
         )
 
@@ -142,7 +162,7 @@ class Search:
         params.update(extra_params)
         u = {p: units[p] for p in own_params}
         u.update(extra_units)
-        bad = model.implausible(theta)
+        bad = self.implausible(model, theta, new_state)
         for k, (lo, hi) in (("force_delay_s", DELAY_PLAUSIBLE_S),):
             if k in extra_params and not (lo <= extra_params[k] <= hi):
                 bad.append(k)

@@ -75,12 +75,18 @@ def result_json(dg: Diagnosis, data_path: str, report: str | None, timings: dict
         "largest_errors": [{k: (_f(v) if isinstance(v, float) else v) for k, v in s.items()} for s in dg.largest_spans],
         "candidates": [_cand_json(c) for c in dg.candidates],
         "recommendation": dg.recommendation, "recommendation_text": dg.recommendation_text,
+        "recommended_set": list(dg.recommended_set),
+        "selection": [{k: (_f(v) if isinstance(v, float) else v) for k, v in s.items()} for s in dg.selection],
+        "selected_model": None if dg.selected_fit is None else _fit_json(dg.selected_fit),
+        "impact_transient": {"contacts": sum(1 for d in p.impact_ms if d > 0), "median_ms": _f(
+            np.median([d for d in p.impact_ms if d > 0])) if any(d > 0 for d in p.impact_ms) else None,
+            "rms_N": _f(p.impact_rms_N)},
         "indistinguishable": [{"a": i.a, "b": i.b, "rms_a_N": _f(i.rms_a_N), "rms_b_N": _f(i.rms_b_N),
                                "z": _f(i.z), "correlation": _f(i.correlation), "advice": i.advice}
                               for i in dg.indistinguishable],
         "steps": [{"effect": s.effect, "spec": s.candidate.spec, "variant": s.candidate.variant,
                    "before": _fit_json(s.before), "after": _fit_json(s.after)} for s in dg.steps],
-        "notes": p.notes, "report": report, "timings_s": {k: round(v, 4) for k, v in timings.items()},
+        "notes": p.notes + list(dg.notes), "report": report, "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }
 
 
@@ -119,7 +125,7 @@ def format_text(dg: Diagnosis, data_path: str, report: str | None) -> str:
     L.append(f"  derivatives: {p.derivative_source}")
     L.append(f"  force sensor: offset {p.f_offset_N:.4g} N (tared), noise floor {dg.noise_floor_N:.3g} N "
              f"({p.noise_floor_source})")
-    for n in p.notes:
+    for n in p.notes + list(dg.notes):
         L.append(f"  note: {n}")
     if dg.steps:
         L.append("")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from .engine import is_tied, rms_of
-from .records import FREE, PHASE_LABELS, PHASES, Candidate, Fit, Indistinguishable, Prepared
+from .records import FREE, IMPACT, PHASE_LABELS, PHASES, Candidate, Fit, Indistinguishable, Prepared
 
 __all__ = ["rank", "indistinguishable", "phase_spans", "phase_summary", "findings", "largest_spans", "recommend",
            "dependence", "advice"]
@@ -18,6 +18,8 @@ __all__ = ["rank", "indistinguishable", "phase_spans", "phase_summary", "finding
 
 
 def dependence(term, x0, v0, a0) -> set:
+    if term.context:   # a memory effect: depends on the history, say so
+        return {"x", "v", "a"}
     base = term.columns(np.array([x0]), np.array([v0]), np.array([a0]))
     dep = set()
     for name, args in (("x", (2.3 * x0, v0, a0)), ("v", (x0, -1.7 * v0, a0)), ("a", (x0, v0, -1.9 * a0 - 1.0))):
@@ -121,6 +123,10 @@ def phase_summary(prep: Prepared, eng, fit: Fit):
             m = prep.free_mask
             n = int(m.sum())
             rms = rms_of(prep.f[m]) if n else float("nan")
+        elif code == IMPACT:   # not modelled: the size of the ringing itself
+            m = prep.labels == IMPACT
+            n = int(m.sum())
+            rms = prep.impact_rms_N
         else:
             m = eng.phase == code
             n = int(m.sum())
@@ -132,7 +138,7 @@ def phase_summary(prep: Prepared, eng, fit: Fit):
 
 
 def findings(summary, fit: Fit, noise: float) -> list:
-    contact = [p for p in summary if p["name"] != "free_motion" and p["n"] >= 20]
+    contact = [p for p in summary if p["name"] not in ("free_motion", "impact") and p["n"] >= 20]
     out = []
     if not contact:
         return ["no contact phase has enough samples to compare"]
