@@ -170,7 +170,7 @@ class Terms(Effect):
         out = []
         for spec in plans:
             term = T.parse_spec(spec)
-            C = np.ascontiguousarray(term.columns(xe, xd, xdd))
+            C = np.ascontiguousarray(e.columns([term], xe, xd, xdd))
             q = p0 + C.shape[1]
             G = np.empty((e.K, q, q))
             b = np.empty((e.K, q))

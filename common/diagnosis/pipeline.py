@@ -183,7 +183,7 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
                 break
         cur = new
         dg.progress(f"set selection: {' + '.join(chosen)}", None)
-        cands = dg.candidates(cur.state, cur, [n for n in lib if n not in chosen])
+        cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
         cur_ranked = V.rank(dg.eng, cands, noise)
         cur_rec, _ = V.recommend(cur_ranked, cur, noise)
     return chosen, steps, cur

@@ -103,7 +103,7 @@ class Search:
         else:
             have = set(T.parse_spec(s).name for s in st.specs)
             for name in library:
-                if name in have:
+                if name in have or ("(" in name and T.parse_spec(name).name in have):
                     continue
                 eff = effect_for_name(name)
                 plan = eff.plan_library(self, st, name)
