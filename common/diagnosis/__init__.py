@@ -68,7 +68,7 @@ Pipeline
      and a force effect can stand in for each other).
    * Nonlinear parameters (n, d, the rest position) are chosen per fold on the
      training folds only (coarse grid, fine grid, parabolic refinement, on a
-     decimated subset of at most 30 000 contact samples), so the held-out error
+     decimated subset of at most 10 000 contact samples), so the held-out error
      of a candidate is a true held-out error. Per-episode contact points are
      the exception: like the force step itself they are a measurement of each
      episode, made on that episode (one number per ~10³ samples).

@@ -239,8 +239,10 @@ class Shaped(Effect):
         y_s = e.y[e.sub]
         cols = list(range(sum(t.n_params for t in kept) + 1))
 
+        A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on the shape
+
         def evaluate(pt):
-            A = e.columns(kept + [self._term(name, keys, pt)], xe, xd, xdd)
+            A = np.hstack([A0, e.columns([self._term(name, keys, pt)], xe, xd, xdd)])
             G, b, yy = e.grams(A, y_s, e.sub_slices)
             return e.train_sse(G, b, yy, cols)
 

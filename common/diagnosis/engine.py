@@ -12,7 +12,7 @@ from .records import FREE, PHASES, ContactContext, ModelState, Prepared
 class Engine:
     """Contact samples, folds, blocked statistics and column builders."""
 
-    def __init__(self, prep: Prepared, folds: int = 5, blocks: int = 40, max_search: int = 30000):
+    def __init__(self, prep: Prepared, folds: int = 5, blocks: int = 40, max_search: int = 10000):
         self.p = prep
         idx = prep.contact_idx
         self.idx = idx
@@ -127,19 +127,32 @@ class Engine:
             th = np.linalg.lstsq(Gs, bs, rcond=None)[0]
         return th / s
 
+    @classmethod
+    def solve_many(cls, G, b):
+        """``solve`` for a stack of systems G[i] θ_i = b[i] at once (one LAPACK call)."""
+        q = b.shape[1]
+        if q == 0:
+            return np.zeros_like(b)
+        s = np.sqrt(np.abs(np.diagonal(G, axis1=1, axis2=2)))
+        s = np.where(s > 0, s, 1.0)
+        Gs = G / (s[:, :, None] * s[:, None, :])
+        bs = b / s
+        try:
+            th = np.linalg.solve(Gs + 1e-12 * np.eye(q)[None], bs[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return np.stack([cls.solve(G[i], b[i]) for i in range(len(G))])
+        return th / s
+
     def train_sse(self, G, b, yy, cols):
         """Training SSE of every fold (fit on the others) and of all data, for a column subset."""
-        ix = np.ix_(cols, cols)
-        Gt, bt, yt = G.sum(0), b.sum(0), yy.sum()
-        out = np.empty(len(G) + 1)
-        for k in range(len(G)):
-            Gk = Gt[ix] - G[k][ix]
-            bk = bt[cols] - b[k][cols]
-            th = self.solve(Gk, bk)
-            out[k] = (yt - yy[k]) - th @ bk
-        th = self.solve(Gt[ix], bt[cols])
-        out[-1] = yt - th @ bt[cols]
-        return out
+        cols = np.asarray(cols)
+        Gc = G[:, cols][:, :, cols]
+        bc = b[:, cols]
+        Gt, bt, yt = Gc.sum(0), bc.sum(0), yy.sum()
+        GG = np.concatenate([Gt[None] - Gc, Gt[None]], axis=0)
+        bb = np.concatenate([bt[None] - bc, bt[None]], axis=0)
+        th = self.solve_many(GG, bb)
+        return np.concatenate([yt - yy, [yt]]) - np.einsum("kq,kq->k", th, bb)
 
     def cv(self, A, cols=None):
         """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""

@@ -47,23 +47,27 @@ def diagnose(
     # the contact geometry is part of every fit, not an effect to recommend: each contact's force step (the
     # paper's), or one rest position for all contacts. A missing effect can pass for either, so it is decided
     # with the whole set of effects: the diagnosis with the force steps first; if one rest position fits its
-    # final model significantly better, the diagnosis with one rest position, and the lower final error wins.
+    # final model (or its start model, or a top candidate) significantly and by 5 % better, the diagnosis with that
+    # rest position; the lower final error wins (by 5 % if it needs more effects).
     out = _diagnose(dg, model, lib, add, None)
     if geometry:
         final = out.selected_fit or out.fit
         tries = [final] + ([out.fit] if final is not out.fit else [])
-        tries += [dg.fit(c.state) for c in out.candidates[:2] if c.significant and c.reduction >= 0.10]
+        tries += [dg.fit(c.state) for c in out.candidates[:2]
+                  if c.significant and c.reduction >= 0.10 and c.effect not in out.recommended_set]
         best = None
         for f in tries:   # one rest position significantly better for this model?
             o = _flip_geometry(dg, f)
-            if o is not None and o.rms_error_N < f.rms_error_N and dg.eng.paired_z(f.residual, o.residual) >= 2.0:
+            if o is not None and o.rms_error_N < 0.95 * f.rms_error_N and dg.eng.paired_z(f.residual, o.residual) >= 2.0:
                 if best is None or o.rms_error_N < best.rms_error_N:
                     best = o
         if best is not None:
             # the rest position found with the model it helps most, kept for the whole diagnosis
             alt = _diagnose(dg, model, lib, add, best.state.rest_position_m)
             f_alt = alt.selected_fit or alt.fit
-            if f_alt.rms_error_N < final.rms_error_N:
+            # a simpler answer needs only to fit better; a longer one clearly better (5 %)
+            simpler = len(alt.recommended_set) <= len(out.recommended_set)
+            if f_alt.rms_error_N < (1.0 if simpler else 0.95) * final.rms_error_N:
                 out = alt
     return out
 

@@ -266,9 +266,10 @@ class Search:
             if len(grid) == 1:
                 return [(float(grid[0]),)] * (e.K + 1)
             xe, xd, xdd = e.state_arrays(state, where=sub)
+            A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on n
 
             def evaluate(pt):
-                A = e.columns(kept + [self.hc(pt[0])], xe, xd, xdd)
+                A = np.hstack([A0, e.columns([self.hc(pt[0])], xe, xd, xdd)])
                 G, b, yy = e.grams(A, y_s, e.sub_slices)
                 return e.train_sse(G, b, yy, qcols)
 
