@@ -9,11 +9,15 @@ Prints one JSON object per line:
   total;
 * ``{"bench": "library", ...}`` at one length, with the built-in library plus
   8, 16 or 32 synthetic user terms (registered like ``--effects-file`` terms);
-* ``{"bench": "report", ...}``  the HTML page and plots for the longest record.
+* ``{"bench": "report", ...}``  the HTML page and plots for the 40 s and the longest record.
+
+Rows carry CPU seconds (``time.process_time``, best of N: the machine is
+shared) beside wall seconds, and issue 12's goals: 40 s → JSON in 0.5 s,
+10 min in 3 s, the report at most 1 s more.
 
 Data: ``tests/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
 
-    .venv/bin/python bench/bench_diagnose.py [--lengths 37.5,75,150,300,600] [--library-at 600] [--repeat 3]
+    .venv/bin/python bench/bench_diagnose.py [--lengths 40,75,150,300,600] [--library-at 600] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -41,14 +45,19 @@ from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 
 
-def _best(fn, repeat):
+def _best(fn, repeat, clock=time.perf_counter):
     best = math.inf
     out = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best, out
+
+
+# issue 12's speed goals, CPU seconds (prepare + diagnose; the HTML report on top)
+GOALS_S = {40.0: 0.5, 600.0: 3.0}
+REPORT_GOAL_S = 1.0
 
 
 def _register_synthetic(k: int) -> list[str]:
@@ -83,6 +92,8 @@ def bench_length(duration_s, repeat, tmp, library=None, tag="length"):
     t_prep, prep = _best(lambda: D.prepare(data["t"], data["x"], data["f"]), repeat)
     t_floor, _ = _best(lambda: D.fit_base_lstsq(prep), max(repeat, 5))
     t_diag, dg = _best(lambda: D.diagnose(prep, library=library), repeat)
+    c_prep, _ = _best(lambda: D.prepare(data["t"], data["x"], data["f"]), repeat, time.process_time)
+    c_diag, _ = _best(lambda: D.diagnose(prep, library=library), repeat, time.process_time)
     lib = library if library is not None else D.default_library()
     n_cand = len(dg.candidates)
     return {
@@ -91,13 +102,15 @@ def bench_length(duration_s, repeat, tmp, library=None, tag="length"):
         "read_csv_s": round(t_read, 4), "prepare_s": round(t_prep, 4), "floor_lstsq_s": round(t_floor, 4),
         "diagnose_s": round(t_diag, 4), "total_s": round(t_read + t_prep + t_diag, 4),
         "diagnose_over_floor": round(t_diag / t_floor, 1), "top": dg.candidates[0].effect,
-        "recommendation": dg.recommendation,
+        "recommendation": dg.recommendation, "recommended_set": list(dg.recommended_set),
+        "cpu_prepare_diagnose_s": round(c_prep + c_diag, 4),
+        "goal_cpu_s": GOALS_S.get(round(duration_s, 1)),
     }, dg
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lengths", default="37.5,75,150,300,600", help="record lengths in s (1 kHz)")
+    ap.add_argument("--lengths", default="40,75,150,300,600", help="record lengths in s (1 kHz)")
     ap.add_argument("--library-at", type=float, default=600.0, help="record length (s) for the library sweep")
     ap.add_argument("--extra-terms", default="8,16,32", help="synthetic terms added to the library")
     ap.add_argument("--repeat", type=int, default=3, help="best of N")
@@ -109,6 +122,13 @@ def main(argv=None) -> int:
         for L in [float(v) for v in a.lengths.split(",") if v]:
             row, dg = bench_length(L, a.repeat, tmp)
             print(json.dumps(row), flush=True)
+            if L == 40.0:   # the report on a 40 s record (goal: at most 1 s more than the JSON)
+                from common.diagnosis import report_html
+
+                t_rep, _ = _best(lambda: report_html.write_report(dg, Path(tmp) / "report40", "bench"), a.repeat,
+                                 time.process_time)
+                print(json.dumps({"bench": "report", "rows": dg.prepared.n, "cpu_report_s": round(t_rep, 3),
+                                  "goal_cpu_s": REPORT_GOAL_S}), flush=True)
         for k in [int(v) for v in a.extra_terms.split(",") if v]:
             lib = D.default_library() + _register_synthetic(k)
             lib = sorted(set(lib))

@@ -66,7 +66,10 @@ class Engine:
         xdds = np.interp(tt, p.t, p.xdd)
         ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
-            xc = np.interp(self.t_on - d, p.t, p.x)[ep]   # position at the (shifted) force-step onset
+            # the force step came d late: the contact was where the tool was d earlier. The step's own position
+            # is moved by the motion over d at the onset (not replaced by the position then: after a bounce the
+            # contact position is the first touch's, before the episode's onset)
+            xc = (self.xc_ep - np.interp(self.t_on, p.t, p.x) + np.interp(self.t_on - d, p.t, p.x))[ep]
         elif len(self.t_on):
             xc = self.xc_ep[ep]                            # a given contact position is a geometric fact
         else:
