@@ -195,15 +195,25 @@ def sensor_drift(t, f, free, floor, min_s=0.1):
 
     In free motion the sensor reads its bias and noise only. The means of the
     free-motion stretches (each at least 0.1 s) are compared with what the
-    noise allows: a drift is a spread of those means with χ²/dof > 16 (each
-    mean ~4 standard errors off) that is also at least the noise floor from
-    end to end. The bias is then the piecewise-linear interpolation of the
-    stretch means at their mid-times (flat beyond the first and last).
+    noise allows (long stretches in pieces of at most 0.5 s): a drift is a
+    spread of those means with χ²/dof > 16 (each mean ~4 standard errors off)
+    that is also at least the noise floor from end to end. The bias is then
+    the piecewise-linear interpolation of the means at their mid-times (flat
+    beyond the first and last).
     """
     s, e = _runs(free)
     dt = float(np.median(np.diff(t[:100]))) if len(t) > 1 else 1.0
     ok = (e - s) * dt >= min_s
     s, e = s[ok], e[ok]
+    # long stretches in pieces of at most 0.5 s, so that the drift within one is followed too
+    piece = max(1, int(round(0.5 / dt)))
+    ss, ee = [], []
+    for a, b in zip(s.tolist(), e.tolist()):
+        k = max(1, int(round((b - a) / piece)))
+        edges = np.linspace(a, b, k + 1).round().astype(int)
+        ss += edges[:-1].tolist()
+        ee += edges[1:].tolist()
+    s, e = np.asarray(ss, dtype=np.int64), np.asarray(ee, dtype=np.int64)
     if len(s) < 3 or not floor > 0:
         return None
     cs = np.concatenate([[0.0], np.cumsum(f)])
@@ -351,7 +361,8 @@ def prepare(
     guard = max(1, int(round(0.05 / dt)))
     # a drifting bias can hide contacts or pass for one: a first look at it where the tool is retracted
     # (the lowest 15 % of positions), before any contact is found
-    d0 = sensor_drift(t, f, (x_use <= np.quantile(x_use, 0.15)) & ~_dilate(spike, guard), sigma)
+    retracted = (x_use <= np.quantile(x_use, 0.15)) & ~_dilate(spike, guard)
+    d0 = sensor_drift(t, f, retracted, sigma)
     if d0 is not None:
         bias = d0
     runs, short = [], []
@@ -364,7 +375,7 @@ def prepare(
         if sd is None:
             break
         floor = sd
-        drift = sensor_drift(t, f, free, sd)
+        drift = sensor_drift(t, f, free | (retracted if d0 is not None else False), sd)
         bias = np.full(n, mean) if drift is None else drift
         if it >= 1 and drift is None:
             break
