@@ -15,7 +15,7 @@ Rows carry CPU seconds (``time.process_time``, best of N: the machine is
 shared) beside wall seconds, and issue 12's goals: 40 s → JSON in 0.5 s,
 10 min in 3 s, the report at most 1 s more.
 
-Data: ``tests/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
+Data: ``tests/helpers/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
 
     .venv/bin/python bench/bench_diagnose.py [--lengths 40,75,150,300,600] [--library-at 600] [--repeat 3]
 """
@@ -36,11 +36,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-import csvgen  # noqa: E402
+from tests.helpers import csvgen  # noqa: E402
 
-from common import diagnose_cli as CLI  # noqa: E402
+from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 

@@ -45,7 +45,10 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common import rt, wire
+from common import wire
+from common.jpeg import encode_jpeg
+from common.shell import runtime as rt
+from master.fusion import MasterVision
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -109,8 +112,6 @@ class VisionCore:
 
     def __init__(self, uses_geometry: bool, *, horizon_s: float = 120.0, frame_shape=(480, 640),
                  max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0):
-        from .fusion import MasterVision
-
         self.view = _ModelView(uses_geometry)
         self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s)
         self.vision.set_horizon(horizon_s)
@@ -171,8 +172,6 @@ class VisionCore:
         out["frame"] = (res.t_s, res.capture_t_s, res.capture_master_t_s, dict(res.error), res.corrected)
         keep = self.record_every > 0 and (self.results - 1) % self.record_every == 0
         if keep or self.want_jpeg:
-            from slave.camera import encode_jpeg
-
             out["jpeg"] = encode_jpeg(res.image_bgr, self.quality)
         out["keep"] = keep
 
@@ -196,7 +195,7 @@ class VisionWorker:
     ``on_result(frame, jpeg)`` (optional) is called in the worker's thread for
     every frame that gave an overlay, with a :class:`FrameSummary` and the
     overlaid frame as JPEG (``None`` unless ``want_jpeg`` or it was recorded).
-    ``recorder`` (a ``common.recording.Recorder``, which is thread-safe)
+    ``recorder`` (a ``common.shell.recording.Recorder``, which is thread-safe)
     receives every ``record_every``-th overlaid frame as
     ``foxglove.CompressedImage`` on ``topic``.
     """
@@ -287,6 +286,12 @@ class VisionWorker:
     def start(self) -> "VisionWorker":
         self._thread.start()
         return self
+
+    def __enter__(self) -> "VisionWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def close(self, timeout_s: float = 3.0) -> None:
         with self._cond:
