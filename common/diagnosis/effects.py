@@ -363,6 +363,13 @@ class HuntCrossley(Effect):
                 n_extra += n_ep      # one contact point per episode
             cand = s.finish(current, "hunt_crossley", term.spec, self.kind, vname, reps, res, theta, pred,
                             model, ns, extra, extra_u, term.params, n_extra, notes)
+            if soft and not fixed and n_all <= HC_N_RANGE[0] + 0.05:
+                # n at 1 with no linear spring left is a linear spring whose contact point is refitted in every
+                # episode: contact geometry (or a delay) bought with one parameter per episode, not a soft contact
+                cand.plausible = False
+                cand.implausible = list(cand.implausible) + ["n"]
+                cand.notes.append("n ≈ 1: a linear spring with each contact's position refitted — geometry, not a "
+                                  "soft contact")
             results.append(cand)
         best = min(results, key=lambda c: c.rms_error_N)
         for c in results:
