@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 
-from .records import FREE, PHASES, ModelState, Prepared
+from .records import FREE, PHASES, ContactContext, ModelState, Prepared
 
 
 class Engine:
     """Contact samples, folds, blocked statistics and column builders."""
 
-    def __init__(self, prep: Prepared, folds: int = 5, blocks: int = 40, max_search: int = 30000):
+    def __init__(self, prep: Prepared, folds: int = 5, blocks: int = 40, max_search: int = 10000):
         self.p = prep
         idx = prep.contact_idx
         self.idx = idx
@@ -45,6 +45,7 @@ class Engine:
         self.t_on = np.array([e.t_on_s for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.xc_ep = np.array([e.contact_position_m for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
+        self._ctx = None
         self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
 
     # -- states -------------------------------------------------------------
@@ -65,7 +66,10 @@ class Engine:
         xdds = np.interp(tt, p.t, p.xdd)
         ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
-            xc = np.interp(self.t_on - d, p.t, p.x)[ep]   # position at the (shifted) force-step onset
+            # the force step came d late: the contact was where the tool was d earlier. The step's own position
+            # is moved by the motion over d at the onset (not replaced by the position then: after a bounce the
+            # contact position is the first touch's, before the episode's onset)
+            xc = (self.xc_ep - np.interp(self.t_on, p.t, p.x) + np.interp(self.t_on - d, p.t, p.x))[ep]
         elif len(self.t_on):
             xc = self.xc_ep[ep]                            # a given contact position is a geometric fact
         else:
@@ -73,13 +77,26 @@ class Engine:
         return xs - xc + dl, xds, xdds
 
     # -- columns ------------------------------------------------------------
-    @staticmethod
-    def columns(term_list, xe, xd, xdd):
+    def context(self, m: int):
+        """The contact context of the contact samples (m == n) or of the search subset (m == len(sub))."""
+        if self._ctx is None:
+            ep = self.ep_of if self.ep_of is not None else np.zeros(self.n, dtype=np.int64)
+            t_on = self.t_on[ep] if len(self.t_on) else np.zeros(self.n)
+            xc = self.xc_ep[ep] if len(self.xc_ep) else np.zeros(self.n)
+            self._ctx = ContactContext(self.t, ep, t_on, self.t - t_on, xc)
+        if m == self.n:
+            return self._ctx
+        if m == len(self.sub):
+            return self._ctx.take(self.sub)
+        return None
+
+    def columns(self, term_list, xe, xd, xdd):
         q = sum(t.n_params for t in term_list)
         out = np.empty((len(xe), q))
         j = 0
         for t in term_list:
-            out[:, j:j + t.n_params] = t.columns(xe, xd, xdd)
+            ctx = self.context(len(xe)) if t.context else None
+            out[:, j:j + t.n_params] = t.columns(xe, xd, xdd, ctx)
             j += t.n_params
         return out
 
@@ -113,19 +130,32 @@ class Engine:
             th = np.linalg.lstsq(Gs, bs, rcond=None)[0]
         return th / s
 
+    @classmethod
+    def solve_many(cls, G, b):
+        """``solve`` for a stack of systems G[i] θ_i = b[i] at once (one LAPACK call)."""
+        q = b.shape[1]
+        if q == 0:
+            return np.zeros_like(b)
+        s = np.sqrt(np.abs(np.diagonal(G, axis1=1, axis2=2)))
+        s = np.where(s > 0, s, 1.0)
+        Gs = G / (s[:, :, None] * s[:, None, :])
+        bs = b / s
+        try:
+            th = np.linalg.solve(Gs + 1e-12 * np.eye(q)[None], bs[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return np.stack([cls.solve(G[i], b[i]) for i in range(len(G))])
+        return th / s
+
     def train_sse(self, G, b, yy, cols):
         """Training SSE of every fold (fit on the others) and of all data, for a column subset."""
-        ix = np.ix_(cols, cols)
-        Gt, bt, yt = G.sum(0), b.sum(0), yy.sum()
-        out = np.empty(len(G) + 1)
-        for k in range(len(G)):
-            Gk = Gt[ix] - G[k][ix]
-            bk = bt[cols] - b[k][cols]
-            th = self.solve(Gk, bk)
-            out[k] = (yt - yy[k]) - th @ bk
-        th = self.solve(Gt[ix], bt[cols])
-        out[-1] = yt - th @ bt[cols]
-        return out
+        cols = np.asarray(cols)
+        Gc = G[:, cols][:, :, cols]
+        bc = b[:, cols]
+        Gt, bt, yt = Gc.sum(0), bc.sum(0), yy.sum()
+        GG = np.concatenate([Gt[None] - Gc, Gt[None]], axis=0)
+        bb = np.concatenate([bt[None] - bc, bt[None]], axis=0)
+        th = self.solve_many(GG, bb)
+        return np.concatenate([yt - yy, [yt]]) - np.einsum("kq,kq->k", th, bb)
 
     def cv(self, A, cols=None):
         """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""

@@ -8,7 +8,7 @@ import numpy as np
 
 from .effects import dependence, effect_of_kind  # noqa: F401  (dependence: its old home)
 from .engine import is_tied, rms_of
-from .records import FREE, PHASE_LABELS, PHASES, Candidate, Fit, Indistinguishable, Prepared
+from .records import FREE, IMPACT, PHASE_LABELS, PHASES, Candidate, Fit, Indistinguishable, Prepared
 
 __all__ = ["rank", "indistinguishable", "phase_spans", "phase_summary", "findings", "largest_spans", "recommend",
            "dependence", "advice"]
@@ -111,6 +111,10 @@ def phase_summary(prep: Prepared, eng, fit: Fit):
             m = prep.free_mask
             n = int(m.sum())
             rms = rms_of(prep.f[m]) if n else float("nan")
+        elif code == IMPACT:   # not modelled: the size of the ringing itself
+            m = prep.labels == IMPACT
+            n = int(m.sum())
+            rms = prep.impact_rms_N
         else:
             m = eng.phase == code
             n = int(m.sum())
@@ -122,7 +126,7 @@ def phase_summary(prep: Prepared, eng, fit: Fit):
 
 
 def findings(summary, fit: Fit, noise: float) -> list:
-    contact = [p for p in summary if p["name"] != "free_motion" and p["n"] >= 20]
+    contact = [p for p in summary if p["name"] not in ("free_motion", "impact") and p["n"] >= 20]
     out = []
     if not contact:
         return ["no contact phase has enough samples to compare"]
