@@ -36,10 +36,11 @@ does it: ``diagnosis.diagnose(prep, add=[...])`` is what the CLI calls)::
 Scoring:
 
 * **exact set**: the effects of ``add`` equal the injected library effects.
-  ``contact_position`` is a geometry correction: it is required when injected
-  and counts as wrong when not, except on records with friction (coulomb /
-  stribeck) and no injected contact_position, where friction leaves the object
-  stuck away from rest and contact_position is ignored on both sides.
+  ``contact_position`` is geometry, not an effect: issue 12 makes the rest
+  position part of every fit (the diagnosis chooses one rest position or each
+  contact's force step with the whole set of effects), so it is left out of the
+  set on both sides, for every method; where it was injected, its accuracy is
+  the rest-position error below.
 * **false recommendation**: an effect-free record whose chain adds anything.
 * **main parameter**: relative error of each injected effect's main parameter
   when it is in the final model: coulomb and stribeck amplitude (N), n of
@@ -435,10 +436,8 @@ def peers_available():
 
 
 def score_set(found, truth):
-    f, t = set(found), set(truth)
-    if (t & FRICTION) and "contact_position" not in t:
-        f.discard("contact_position")
-    return f == t
+    """Exact set of effects; contact_position (geometry, in every fit) is left out on both sides."""
+    return set(found) - {"contact_position"} == set(truth) - {"contact_position"}
 
 
 def rel_errors(params, main, scale, truth):
