@@ -209,11 +209,16 @@ class LivelinessWatch:
             pass
 
 
-def publisher(session: zenoh.Session, key_expr: str, *, channel: str):
-    """A publisher with the QoS protocol.md suggests for the channel."""
+def publisher(session: zenoh.Session, key_expr: str, *, channel: str, block: bool = False):
+    """A publisher with the QoS protocol.md suggests for the channel.
+
+    ``block=True`` (cmd, state): wait for room in Zenoh's transmission queue instead of dropping. For a forwarder
+    (netem): a burst it releases -- a held backlog, 150 commands at once -- would otherwise be dropped silently
+    whenever Zenoh's transmit thread is a millisecond late (a loaded machine), loss its configuration never asked for.
+    """
     cc = zenoh.CongestionControl
     if channel in ("cmd", "state"):
-        return session.declare_publisher(key_expr, congestion_control=cc.DROP, express=True,
+        return session.declare_publisher(key_expr, congestion_control=cc.BLOCK if block else cc.DROP, express=True,
                                          priority=zenoh.Priority.REAL_TIME)
     if channel == "frame":
         return session.declare_publisher(key_expr, congestion_control=cc.DROP, priority=zenoh.Priority.DATA_LOW)

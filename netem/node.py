@@ -49,6 +49,7 @@ import time
 from pathlib import Path
 
 from common import rt, wire
+from common.shell import realtime
 from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, describe, make_config, publisher
 
 DEFAULT_MASTER_LISTEN = "tcp/127.0.0.1:7448"
@@ -89,6 +90,7 @@ def add_arguments(p) -> None:
     p.add_argument("--control", metavar="FILE",
                    help="read link faults at run time from FILE ('-': stdin; a FIFO is reopened after each writer): "
                         "lines 'cut', 'hold' or 'pass', optionally followed by m2s or s2m (default both)")
+    realtime.add_arguments(p)
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="busy-wait the last US microseconds before a due time (default 200)")
 
@@ -198,6 +200,8 @@ def run(args) -> int:
             for c in (("cmd", "model") if d == "m2s" else ("state", "params", "frame")):
                 rt.log(f"netem {robot}: {d}.{c}: {_describe_shape(cfg.resolve(d, c))}")
         rt.prepare_process()
+        rt_report = realtime.start(args, None, f"netem {robot}", log=rt.log)
+        pace = realtime.GcPacer(0.0005) if rt_report.gc == "paced" else None  # collect in waits of 0.5 ms or more
         next_status = args.status_every if args.status_every > 0 else math.inf
         last_counts = {k: 0 for k in shapers}
         last_status_t = 0.0
@@ -247,7 +251,7 @@ def run(args) -> int:
                         for due, (key, payload) in sh.pop_due_timed(now):
                             pub = pubs.get(key)
                             if pub is None:
-                                pub = pubs[key] = publisher(other[d], key, channel=chan)
+                                pub = pubs[key] = publisher(other[d], key, channel=chan, block=True)  # no loss but the configured
                             pub.put(payload)
                             if due >= released_at[d]:
                                 late.add(max(0.0, clock() - due))
@@ -286,6 +290,9 @@ def run(args) -> int:
                 if inbox.q:
                     continue
                 wait_s = target - clock() - spin
+                if wait_s > 0 and pace is not None:
+                    pace(wait_s)
+                    wait_s = target - clock() - spin
                 if wait_s > 0:
                     if wake.wait(min(wait_s, 0.5)):
                         continue  # something arrived: offer it first
@@ -305,7 +312,8 @@ def run(args) -> int:
     summary = {"node": "netem", "robot": robot, "t_end_s": now, "stopped_by": "signal %s" % stop.signal if stop.signal
                else "duration", "config": {f"{d}.{c}": _shape_dict(cfg.resolve(d, c)) for d, c in shapers},
                "shapers": stats, "counts": counts, "inbox_dropped": inbox.dropped,
-               "forward_lateness": late.summary(0.0), "cpu_s": rt.cpu_seconds(),
+               "forward_lateness": late.summary(0.0), "realtime": realtime.finish(rt_report, pace),
+               "cpu_s": rt.cpu_seconds(),
                "control": {"mode": dict(mode), **control},
                "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
                                                       "messages": rec.message_count}}

@@ -145,8 +145,10 @@ class Commander:
         self.session = session
         self.profile = profile
         self.period = 1.0 / rate_hz
+        # BLOCK, not the master's DROP: ``sent`` is what the tests count, so a command must not vanish in the
+        # test's own transmit queue (a catch-up burst after this thread stalled on a loaded machine)
         self.pub = session.declare_publisher(wire.key(robot, "cmd"), express=True,
-                                             congestion_control=zenoh.CongestionControl.DROP,
+                                             congestion_control=zenoh.CongestionControl.BLOCK,
                                              priority=zenoh.Priority.REAL_TIME)
         self.token = session.liveliness().declare_token(wire.alive_key(robot, "master")) if token else None
         self.sent: dict[int, float] = {}

@@ -347,6 +347,10 @@ def test_a_backlog_released_after_a_cut_is_refused_and_the_slave_resumes_only_on
     assert executed and all(sent[k] >= oldest_ok for k in executed), [(k, t_pass - sent[k]) for k in executed[:5]]
     st = read_json(tmp_path / "slave.json")
     backlog = sum(1 for k, t in sent.items() if t_hold - delay_s <= t < t_pass - delay_s - GAP_S and k < seq_before_pass)
+    # every one of them reached the slave and was refused as late: netem forwards with congestion control BLOCK, so
+    # a released burst is not thinned by Zenoh's drop-on-congestion while a loaded machine starves its transmit
+    # thread (it was: 24 of 150 vanished). 5 = the commands (100 Hz) of the 50 ms netem may take on a loaded machine
+    # to act on the 'hold' line: those pass before the hold starts, executed, not late
     assert st["late_commands"] >= backlog - 5, (st["late_commands"], backlog)
     ctl = read_json(tmp_path / "netem.json")["control"]
     assert [e["mode"] for e in ctl["events"]] == ["hold", "pass"]
