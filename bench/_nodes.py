@@ -86,6 +86,9 @@ from common import rt
 rt.prepare_process()
 stop = rt.StopFlag().install()
 loop = rt.PeriodicLoop(0.001, spin_s={spin!r}, catch_up={catch_up!r})
+if {realtime!r}:  # the nodes' --realtime, the same calls (common.shell.realtime)
+    from common.shell import realtime
+    print(realtime.start(type("A", (), {{"realtime": True}})(), loop, "bare").line("bare"), flush=True)
 print("running", flush=True)
 loop.start()
 while not stop:
@@ -100,12 +103,14 @@ json.dump(loop.summary(), open({out!r}, "w"))
 class BareLoop(Node):
     """A 1 kHz PeriodicLoop doing no work, same sleep+spin policy as the nodes."""
 
-    def __init__(self, workdir: Path, name: str = "bare", spin_s: float = 0.00025, catch_up: bool = True):
+    def __init__(self, workdir: Path, name: str = "bare", spin_s: float = 0.00025, catch_up: bool = True,
+                 realtime: bool = False):
         self.name = name
         self.stats_path = workdir / f"{name}.json"
         self.log_path = workdir / f"{name}.log"
         self._log = open(self.log_path, "w")
-        code = BARE_LOOP.format(root=str(ROOT), spin=spin_s, catch_up=catch_up, out=str(self.stats_path))
+        code = BARE_LOOP.format(root=str(ROOT), spin=spin_s, catch_up=catch_up, out=str(self.stats_path),
+                                realtime=realtime)
         self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=self._log,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 

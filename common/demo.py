@@ -69,6 +69,8 @@ def add_arguments(p) -> None:
     p.add_argument("--console-bind", metavar="ADDR", default=None,
                    help="address the console listens on (default 127.0.0.1 only; there is no authentication)")
     p.add_argument("--no-console", action="store_true", help="no operator console")
+    p.add_argument("--realtime", action="store_true", help="slave, netem and master run their loops with --realtime "
+                   "(SCHED_FIFO, locked memory; needs root or CAP_SYS_NICE, else each says so and runs normally)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--report-only", action="store_true",
@@ -177,7 +179,8 @@ def console_port(want: int, bind: str = "127.0.0.1") -> int:
 def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, robot: str = "r1",
                 correction: str | None = None, seed: int | None = None, ports: tuple[int, int] | None = None,
                 netem_set: list[str] = (), state_rate: float | None = None, progress=None, frames_hz: float = 0.0,
-                console: int | None = None, console_bind: str | None = None, on_master_up=None) -> dict:
+                console: int | None = None, console_bind: str | None = None, on_master_up=None,
+                realtime: bool = False) -> dict:
     """Run slave, netem and master until the master ends; returns {role: returncode}.
 
     ``frames_hz`` > 0: the slave publishes camera frames and the master holds
@@ -193,7 +196,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
         old.unlink()
     pa, pb = ports or free_ports(2)
     ep_a, ep_b = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
-    common = ["--robot", robot, "--status-every", "1"]
+    common = ["--robot", robot, "--status-every", "1"] + (["--realtime"] if realtime else [])
     sc_args = ["--scenario", scenario] + (["--seed", str(seed)] if seed is not None else [])
     backstop = f"{duration_s + 2 * delay_s + 60:g}"  # each node also stops by itself, should the demo vanish
     nodes: dict[str, Node] = {}
@@ -204,7 +207,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
                               + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []), logs / "slave.log")
         if not nodes["slave"].wait_for_line("running", 30):
             raise RuntimeError(f"the slave did not start; see {logs / 'slave.log'}")
-        netem_args = ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
+        netem_args = (["--realtime"] if realtime else []) + ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
                       "--duration", backstop, "--robot", robot, "--status-every", "1"]
         for s in netem_set:
             netem_args += ["--set", s]
@@ -463,7 +466,7 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
-                            on_master_up=master_up)
+                            on_master_up=master_up, realtime=args.realtime)
     except RuntimeError as e:
         print(f"\nteleop demo: error: {e}", file=sys.stderr)
         return 1

@@ -142,6 +142,9 @@ class PeriodicLoop:
         self._last_wake: float | None = None
         self._stats_t0 = self.t0
         self._cpu0 = time.process_time()
+        # idle(slack_s): called after a period's work when the deadline is still ahead (--realtime: the paced
+        # garbage collector, common.shell.realtime.GcPacer); None: nothing
+        self.idle = None
 
     def start(self) -> None:
         """Skip to the first deadline after now (call right before the loop, after set-up)."""
@@ -163,6 +166,9 @@ class PeriodicLoop:
                 self._work_max_s = work
         period = self.period_s
         deadline = self.t0 + self.k * period
+        if now < deadline and self.idle is not None:
+            self.idle(deadline - now)
+            now = clock()
         if now < deadline:
             sleep_s = deadline - now - self.spin_s
             if sleep_s > 0.0:

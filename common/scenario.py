@@ -95,6 +95,14 @@ class SlaveSection:
 
 
 @dataclass
+class RealtimeSection:
+    """The nodes' real-time scheduling (``--realtime``, common.shell.realtime); the flags override it."""
+    enabled: bool = False
+    priority: int = 80
+    cpu: int = -1  # the loop's CPU; -1: any
+
+
+@dataclass
 class Scenario:
     name: str = "paper"
     description: str = ""
@@ -114,6 +122,7 @@ class Scenario:
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
 
     # ---- derived --------------------------------------------------------------
     def true_environment(self) -> tuple[Model, list[float]]:

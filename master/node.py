@@ -44,6 +44,7 @@ from pathlib import Path
 
 from common import rt, wire
 from common import scenario as scenario_mod
+from common.shell import realtime
 from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe, publisher
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -51,6 +52,7 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 def add_arguments(p) -> None:
     rt.add_common_node_arguments(p, role="master")
+    realtime.add_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: connect to {DEFAULT_CONNECT})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the a-priori beliefs and the operator's script (%s, or a TOML file)"
@@ -194,6 +196,7 @@ def run(args) -> int:
         rt.log(f"master {robot}: running, scenario {sc.name}, correction {sc.correction}, commands "
                f"{sc.link.cmd_rate_hz:g} Hz, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(args, loop, f"master {robot}", sc.realtime, rt.log)
         f_felt = 0.0
         model_seq = 0
         next_model_t = 0.0
@@ -303,7 +306,7 @@ def run(args) -> int:
     summary = {
         "node": "master", "robot": robot, "scenario": sc.name, "correction": sc.correction, "seed": sc.seed,
         "t_end_s": t, "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(), "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from common import rt, wire
 from common import scenario as scenario_mod
+from common.shell import realtime
 from common.zenoh_util import Inbox, LivelinessWatch, add_zenoh_arguments, config_from_args, describe, publisher
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -43,6 +44,7 @@ WATCHDOG_CODE = {"idle": 0.0, "ok": 1.0, "hold": 2.0}
 
 def add_arguments(p) -> None:
     rt.add_common_node_arguments(p, role="slave")
+    realtime.add_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: listen on {DEFAULT_LISTEN})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the simulated hardware and environment (%s, or a TOML file)"
@@ -223,6 +225,7 @@ def run(args) -> int:
         rt.log(f"slave {robot}: running, scenario {sc.name}, state {sc.link.state_rate_hz:g} Hz, watchdog "
                f"{sc.slave.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(args, loop, f"slave {robot}", sc.realtime, rt.log)
         state_seq = params_seq = 0
         next_state_t = 0.0
         next_status_t = args.status_every if args.status_every > 0 else math.inf
@@ -320,7 +323,7 @@ def run(args) -> int:
     summary = {
         "node": "slave", "robot": robot, "scenario": sc.name, "seed": sc.seed, "t_end_s": t,
         "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(), "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
         "inbox_dropped": inbox.dropped, "watchdog_trips": slave.watchdog_trips, "stale_commands": slave.stale_commands,
         "late_commands": slave.late_commands, "transit_rebases": slave.transit_rebases,

@@ -1,0 +1,1 @@
+"""Imperative shell pieces of the nodes: scheduling, I/O helpers."""
