@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test sim bench clean chromium
+.PHONY: demo test test-fast test-loaded sim bench clean chromium
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,17 @@ sim: $(STAMP)
 	$(BIN)/teleop sim --scenario paper --out runs/sim-paper
 
 test: $(STAMP) chromium
+	$(BIN)/python -m pytest
+
+# make test-fast : the cores and the lock-step simulator only (no node processes over Zenoh, nothing marked slow)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not network and not slow"
+
+# make test-loaded : the whole suite with one CPU-bound hog per core beside it, at normal priority: a test that
+# passes only on an idle machine is a flaky test (CI machines are shared). The hogs stop with the suite.
+test-loaded: $(STAMP) chromium
+	@n=$$(nproc); pids=""; for i in $$(seq $$n); do $(BIN)/python -c 'while 1: pass' & pids="$$pids $$!"; done; \
+	trap 'kill $$pids 2>/dev/null' EXIT INT TERM; echo "test-loaded: $$n CPU hogs beside the suite"; \
 	$(BIN)/python -m pytest
 
 # tests/test_console.py drives Debian's chromium package headless (never a downloaded browser): installed here

@@ -17,12 +17,25 @@ Lateness: wake-up time minus deadline, per tick; missed: deadlines reached a
 period or more late. Goal (issue 3): node p99 within 1.25x of the bare
 loop's, and no more missed periods than it.
 
+Under load (``--load N``, issue 15): N CPU-bound hog processes (``while 1:
+pass``, normal priority) run beside everything, and each scenario runs twice
+in the same invocation, first as is, then with ``--realtime`` for the slave,
+the master and the bare loop (SCHED_FIFO 80, locked memory, paced collector:
+``common.shell.realtime``). Each JSON line says ``load`` and ``realtime``;
+the nodes' lines add ``missed_pct_minus_bare`` (percentage points) and
+``p99_vs_bare``, and one ``goal`` line per scenario says whether, with
+``--realtime``, both nodes missed at most 0.2 points more periods than the
+real-time bare loop and had a p99 at most 1.25x its.
+
     .venv/bin/python bench/bench_loops.py [--seconds 20]
+    .venv/bin/python bench/bench_loops.py --load 2 --scenario state100 --seconds 30
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import time
 
 from _nodes import BareLoop, Node, emit, free_ports, loop_fields, machine, wait_running, workdir
@@ -33,16 +46,35 @@ SCENARIOS = {
 }
 
 
-def run_one(name: str, seconds: float, busy: bool = False) -> list[dict]:
+HOG = "while 1: pass"
+
+
+def start_hogs(n: int) -> list:
+    """n CPU-bound processes at normal priority (one per core: every core is busy all the time)."""
+    return [subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)]
+
+
+def stop_hogs(hogs: list) -> None:
+    for h in hogs:
+        h.kill()
+    for h in hogs:
+        h.wait()
+
+
+def run_one(name: str, seconds: float, busy: bool = False, realtime: bool = False, load: int = 0) -> list[dict]:
     wd = workdir("loops")
     (port,) = free_ports(1)
     ep = f"tcp/127.0.0.1:{port}"
     extra = SCENARIOS[name]
+    rt_flag = ["--realtime"] if realtime else []
     nodes = []
+    hogs = start_hogs(load)
     try:
-        nodes.append(Node("slave", ["--robot", "bl", "--listen", ep, "--status-every", "0"] + extra["slave"], wd))
-        nodes.append(Node("master", ["--robot", "bl", "--connect", ep, "--status-every", "0"] + extra["master"], wd))
-        nodes.append(BareLoop(wd, "bare", catch_up=True))
+        nodes.append(Node("slave", ["--robot", "bl", "--listen", ep, "--status-every", "0"] + extra["slave"] + rt_flag,
+                          wd))
+        nodes.append(Node("master", ["--robot", "bl", "--connect", ep, "--status-every", "0"] + extra["master"]
+                          + rt_flag, wd))
+        nodes.append(BareLoop(wd, "bare", catch_up=True, realtime=realtime))
         if busy:
             nodes.append(BareLoop(wd, "busy", spin_s=0.002, catch_up=True))
         wait_running(nodes)
@@ -54,15 +86,20 @@ def run_one(name: str, seconds: float, busy: bool = False) -> list[dict]:
     finally:
         for n in nodes:
             n.kill()
+        stop_hogs(hogs)
     out = []
     bare = results["bare"]
     for who in ("slave", "master", "bare", "busy") if busy else ("slave", "master", "bare"):
         r = results[who]
         s = r.get("loop", r)
-        d = {"bench": "loops", "scenario": name, "loop": who, **loop_fields(s)}
+        d = {"bench": "loops", "scenario": name, "loop": who, "load": load, "realtime": realtime, **loop_fields(s)}
+        if who in ("slave", "master"):
+            d["policy"] = (r.get("realtime") or {}).get("policy")
+            d["refused"] = (r.get("realtime") or {}).get("refused")
         if who in ("slave", "master") and bare.get("p99_ms"):
             d["p99_vs_bare"] = round(s["p99_ms"] / bare["p99_ms"], 2) if s.get("p99_ms") is not None else None
             d["missed_minus_bare"] = s["missed"] - bare["missed"]
+            d["missed_pct_minus_bare"] = round(s["missed_pct"] - bare["missed_pct"], 4)
         if who == "slave":
             d["frames_sent"] = r.get("counts", {}).get("frames_sent")
             d["states_sent"] = r.get("counts", {}).get("states_sent")
@@ -77,11 +114,31 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--scenario", choices=list(SCENARIOS), action="append")
     ap.add_argument("--busy", action="store_true", help="also run a pure busy-wait reference loop")
+    ap.add_argument("--load", type=int, default=None, metavar="N",
+                    help="N CPU-bound hog processes beside the loops; each scenario then runs without and with "
+                         "--realtime (same invocation)")
     a = ap.parse_args()
     emit({"bench": "loops", "scenario": "machine", **machine()})
     for name in a.scenario or list(SCENARIOS):
-        for d in run_one(name, a.seconds, a.busy):
-            emit(d)
+        if a.load is None:
+            for d in run_one(name, a.seconds, a.busy):
+                emit(d)
+            continue
+        rows = {}
+        for realtime in (False, True):
+            for d in run_one(name, a.seconds, a.busy, realtime=realtime, load=max(0, a.load)):
+                rows[(realtime, d["loop"])] = d
+                emit(d)
+        bare = rows[(True, "bare")]
+        ok = {}
+        for who in ("slave", "master"):
+            n = rows[(True, who)]
+            ok[who] = bool(n["missed_pct"] is not None and bare["missed_pct"] is not None
+                           and n["missed_pct"] <= bare["missed_pct"] + 0.2
+                           and n["p99_ms"] is not None and bare["p99_ms"] and n["p99_ms"] <= 1.25 * bare["p99_ms"])
+        emit({"bench": "loops", "scenario": name, "loop": "goal", "load": a.load,
+              "goal": "realtime nodes: missed_pct <= bare + 0.2 points and p99 <= 1.25x bare",
+              "met": ok, "load1_end": machine()["load1"]})
 
 
 if __name__ == "__main__":

@@ -36,6 +36,23 @@ from nodes_util import ROOT, Proc, free_ports, robot_id, wait_until  # noqa: F40
 import zenoh
 
 
+def loop_slack_s(stats_path, floor_s: float) -> float:
+    """How late the node's 1 kHz loop woke at worst in this run (its ``--stats`` loop max), at least ``floor_s``.
+
+    A reference measured in the same test for bounds in the node's tick time: a command that arrives while the
+    loop is behind is drained in a catch-up tick and applied at that tick's deadline, earlier than its arrival by
+    up to the loop's lateness (0.05 s at most: the catch-up limit), so a watchdog's ``cmd_age_s`` reads up to that
+    much more than the gap. On an idle machine this is ``floor_s``; beside CPU hogs tens of ms.
+    """
+    import json
+
+    try:
+        max_ms = json.loads(Path(stats_path).read_text())["loop"]["max_ms"] or 0.0
+    except (OSError, ValueError, KeyError):
+        return floor_s
+    return max(floor_s, min(max_ms * 1e-3, 0.05))
+
+
 def ep(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 

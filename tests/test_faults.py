@@ -24,7 +24,7 @@ import pytest
 from common import wire
 from common.control import LIMIT_FORCE, LIMIT_POSITION, LIMIT_VELOCITY
 from common.recording import read_recording, recording_info
-from faults_util import Commander, Node, Router, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from faults_util import Commander, Node, Router, Tap, ep, free_ports, loop_slack_s, measured, nodes, robot_id, wait_until
 from nodes_util import read_json
 
 pytestmark = pytest.mark.network
@@ -228,7 +228,8 @@ def test_when_commands_stop_the_slave_holds_within_its_gap_plus_one_period_with_
     # on the slave's clock, the time from the newest command's arrival to the hold (zero commanded motion):
     # cmd_age_s counts from the period that applied it, at most one period after its arrival
     assert states[i - 1][1]["watchdog"] == "ok"  # the transition is in that period (states at 1 kHz)
-    assert GAP_S - PERIOD_S < first_hold["cmd_age_s"] <= GAP_S + PERIOD_S + SLACK_S, first_hold
+    slack = loop_slack_s(tmp_path / "slave.json", SLACK_S)  # + the slave's own worst lateness in this run
+    assert GAP_S - PERIOD_S < first_hold["cmd_age_s"] <= GAP_S + PERIOD_S + slack, (first_hold, slack)
     holding = [m for _, m in states[i:j]]
     # held with the reduced force limit, executing nothing meanwhile
     assert max(abs(m["motor_N"]) for m in holding) <= HOLD_LIMIT_N + 1e-9
@@ -456,7 +457,8 @@ def test_netem_killed_mid_run_makes_both_sides_hold_and_flag_and_a_restarted_net
         assert netem2.interrupt() == 0
         assert slave.interrupt() == 0
     i, j = _hold_episode(states, t_kill - 0.05)
-    assert GAP_S - PERIOD_S < states[i][1]["cmd_age_s"] <= GAP_S + PERIOD_S + SLACK_S
+    slack = loop_slack_s(tmp_path / "slave.json", SLACK_S)  # + the slave's own worst lateness in this run
+    assert GAP_S - PERIOD_S < states[i][1]["cmd_age_s"] <= GAP_S + PERIOD_S + slack, (states[i][1], slack)
     assert max(abs(m["motor_N"]) for _, m in states[i:j]) <= HOLD_LIMIT_N + 1e-9
     st, ms = read_json(tmp_path / "slave.json"), read_json(tmp_path / "master.json")
     assert st["counts"]["master_restarts"] == 1 and ms["counts"]["slave_restarts"] == 1

@@ -23,6 +23,7 @@ from common import wire
 from common.recording import read_recording, recording_info
 from common.zenoh_util import make_config
 from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
+from faults_util import loop_slack_s
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -155,14 +156,13 @@ def test_killing_the_master_makes_the_slave_hold_within_the_watchdog_gap_plus_a_
             sub.undeclare()
         i_hold = next(i for i, (_, m) in enumerate(seen) if m["watchdog"] == "hold")
         t_rx_hold, first_hold = seen[i_hold]
-        # on the slave's clock: holding began one gap after the newest command arrived, i.e. when it had been
-        # applied for the gap give or take one servo period
-        # (+2 ms: this VM wakes a 1 kHz loop up to a few ms late now and then)
-        assert gap_s - period_s < first_hold["cmd_age_s"] <= gap_s + period_s + 0.002, first_hold
         # the state just before says "ok": the transition is in that period
         assert seen[i_hold - 1][1]["watchdog"] == "ok"
-        # on the test's clock: the hold state arrived within the gap + the last command's period (10 ms) + slack
-        assert t_rx_hold - t_kill < gap_s + 0.01 + 0.03
+        # on the test's clock: the hold state arrived within the gap + the last command's period (10 ms) + 30 ms
+        # for the last command's and the hold state's trips through loopback Zenoh, + however late the slave's
+        # loop woke at worst in this run (its stats, read below): the trip is in tick time, ticks that late run
+        # back to back, and the state goes out at the tick's real time
+        t_rx_hold_late_s = t_rx_hold - t_kill - (gap_s + 0.01 + 0.03)
         # motion stopped: 0.3 s into the hold the arm stands still where it stopped
         after = [m for t, m in seen[i_hold:] if t > t_rx_hold + 0.3]
         assert after and all(m["watchdog"] == "hold" for m in after)
@@ -170,6 +170,12 @@ def test_killing_the_master_makes_the_slave_hold_within_the_watchdog_gap_plus_a_
         assert max(m["x_s"] for m in after) - min(m["x_s"] for m in after) < 0.0005
         assert abs(after[-1]["x_s"] - first_hold["x_s"]) < 0.005  # it stopped within 5 mm of where it was
         assert slave.interrupt() == 0
+    # on the slave's clock: holding began one gap after the newest command arrived, i.e. when it had been
+    # applied for the gap give or take one servo period, + 2 ms (this VM wakes a 1 kHz loop a few ms late now and
+    # then) or the slave's worst lateness in this run where larger (faults_util.loop_slack_s)
+    slack = loop_slack_s(tmp_path / "slave.json", 0.002)
+    assert gap_s - period_s < first_hold["cmd_age_s"] <= gap_s + period_s + slack, (first_hold, slack)
+    assert t_rx_hold_late_s < slack, (t_rx_hold_late_s, slack)
     st = read_json(tmp_path / "slave.json")
     assert st["watchdog_trips"] >= 1 and st["counts"]["master_restarts"] == 1
     assert st["rejected"]["total"] == len(bad)
@@ -242,8 +248,11 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
     # delay: the others arrive 0.3 s after they were sent, to within what this machine adds
     slow = delays[~fast]
     assert slow.min() >= delay_s
-    assert np.median(slow) - delay_s < 0.002, np.median(slow)
-    assert np.percentile(slow, 99) - delay_s < 0.010, np.percentile(slow, 99)
+    # netem's own publish lateness (its stats: publish time minus due time, measured in this run) + 2 ms (median)
+    # and 10 ms (p99) for two loopback Zenoh hops and the test's callback
+    fl = read_json(tmp_path / "netem.json")["forward_lateness"]
+    assert np.median(slow) - delay_s < 0.002 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
+    assert np.percentile(slow, 99) - delay_s < 0.010 + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
     st = read_json(tmp_path / "netem.json")["shapers"]["m2s.cmd"]
     assert st["lost"] + st["delivered"] >= n and st["reordered"] > 0
 

@@ -9,12 +9,14 @@ its own (a refused step costs that step, never the run):
    98), with ``SCHED_RESET_ON_FORK``: processes and threads it starts later
    (the camera and vision workers, the console) run at normal priority, as
    they should (they do seconds of work at a time);
-2. the process's native threads already running -- Zenoh's runtime, which
-   runs the subscriber callbacks and so takes the GIL -- run under
-   ``SCHED_FIFO`` at ``priority - 1``: a CPU hog cannot preempt a callback
-   that holds the GIL the loop is waiting for (priority inversion through the
-   GIL), and they never preempt the loop. Python threads (named like the main
-   thread) are left as they are;
+2. the process's other threads already running -- Zenoh's runtime, which
+   runs the subscriber callbacks and so takes the GIL, and the node's Python
+   helper threads -- run under ``SCHED_FIFO`` at ``priority - 1``: a CPU hog
+   cannot preempt a thread that holds the GIL the loop is waiting for
+   (priority inversion through the GIL), and they never preempt the loop.
+   Measured (bench_loops, 1 kHz state + frames, 2 hogs): promoting Zenoh's
+   threads alone left the master missing 1.6 % of its periods, promoting
+   every thread 0.25 % (the real-time bare loop: 0.14 %);
 3. ``mlockall(MCL_CURRENT | MCL_FUTURE)`` (ctypes): no page of the process is
    paged out, so no major fault stalls a period;
 4. ``cpu``: the loop's thread alone is pinned to that CPU (``sched_setaffinity``);
@@ -151,11 +153,9 @@ def apply(policy: RealtimePolicy, *, system=SYSTEM, gc_module=gc) -> RealtimeRep
             rep.refused.append(f"SCHED_FIFO: {_why(e) if isinstance(e, OSError) else e} (needs root or "
                                f"CAP_SYS_NICE, or ulimit -r >= {policy.priority})")
         if rep.policy == "SCHED_FIFO":
-            names = dict(system.threads())
-            main_name = names.get(os.getpid(), "")
-            for tid, name in names.items():
-                if tid in (os.getpid(), me) or name == main_name:
-                    continue  # the loop itself, and Python threads (they carry the interpreter's name)
+            for tid, _name in system.threads():
+                if tid in (os.getpid(), me):
+                    continue  # the loop itself
                 try:
                     system.set_fifo(tid, max(1, int(policy.priority) - 1), False)
                     rep.threads_promoted += 1
