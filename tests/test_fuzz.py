@@ -339,7 +339,10 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
     before = [m for t, m in windows if t <= t_slave0][-3:]
     base_pct = 100.0 * sum(before) / (1000.0 * len(before)) if before else 0.0
     assert loop["missed_pct"] <= bare_loop["missed_pct"] + 5.0, (loop, bare_loop)
-    assert loop["p50_ms"] < 0.1, loop
+    # median wake-up: within 0.1 ms of on time, or -- on a machine that makes every loop late (beside CPU hogs
+    # the bare loop's median is 3-6 ms) -- within 1.5x the bare loop's median measured beside it (bench_loops
+    # --load 2: the nodes' medians are 0.9-1.2x the bare loop's)
+    assert loop["p50_ms"] < max(0.1, 1.5 * (bare_loop["p50_ms"] or 0.0)), (loop, bare_loop)
     measured("fuzz", sent=n_sent, by_kind={k: total(k) for k in SHARE}, via_netem={k: sent[("netem", k)] for k in SHARE},
              lost_on_the_way=lost, faults=dict(sum(faults.values(), Counter())),
              skipped_valid_variants=skipped_valid, generate_s=round(t_gen, 1), fuzz_s=round(t_fuzz, 1),

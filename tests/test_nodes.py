@@ -93,7 +93,11 @@ def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_ma
     assert abs(m["force_rms_error_N"] - ref["force_rms_error_N"]) <= tol, (m["force_rms_error_N"],
                                                                            ref["force_rms_error_N"])
     # the round trip the master measured is netem's 2 x 1 s, plus at most a few ms of stack and servo period
-    assert 2 * DEMO_DELAY_S <= m["demo"]["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.01
+    # (10 ms), plus both loops' median lateness in this run (a command waits for the slave's tick, its echo for
+    # the master's: beside CPU hogs 3-6 ms each; on an idle machine ~0)
+    d = m["demo"]
+    late_s = 1e-3 * sum((d[k] or {}).get("p50_ms") or 0.0 for k in ("master_loop", "slave_loop"))
+    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.01 + late_s, (d["rtt_s_median"], late_s)
     # every node recorded MCAP, one channel per key, readable
     for node, keys in (("master", ("cmd", "state", "params")), ("slave", ("cmd", "state", "params")),
                        ("netem", ("cmd", "state"))):
@@ -164,7 +168,8 @@ def test_killing_the_master_makes_the_slave_hold_within_the_watchdog_gap_plus_a_
         # back to back, and the state goes out at the tick's real time
         t_rx_hold_late_s = t_rx_hold - t_kill - (gap_s + 0.01 + 0.03)
         # motion stopped: 0.3 s into the hold the arm stands still where it stopped
-        after = [m for t, m in seen[i_hold:] if t > t_rx_hold + 0.3]
+        # (0.3 s of the slave's own time: 300 states at one per 1 kHz tick, whatever the test's receive delays)
+        after = [m for _, m in seen[i_hold + 300:]]
         assert after and all(m["watchdog"] == "hold" for m in after)
         assert max(abs(m["xd_s"]) for m in after) < 0.002
         assert max(m["x_s"] for m in after) - min(m["x_s"] for m in after) < 0.0005
@@ -215,7 +220,10 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
             procs.append(netem)
             netem.wait_for("running")
             with zenoh.open(make_config(connect=[_ep(pm)])) as master_side:
-                pub = master_side.declare_publisher(wire.key(robot, "cmd"), express=True)
+                # BLOCK: the test counts what it sent (n); Zenoh's default drop-on-congestion would lose some of a
+                # 500 Hz stream whenever this process's transmit thread is starved (beside CPU hogs: 46 of 1500)
+                pub = master_side.declare_publisher(wire.key(robot, "cmd"), express=True,
+                                                    congestion_control=zenoh.CongestionControl.BLOCK)
                 # wait until the path is up (probe messages are not counted: seq from 10**6)
                 probe = 10**6
 

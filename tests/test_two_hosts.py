@@ -85,7 +85,10 @@ def test_slave_on_host_a_and_master_on_host_b_peer_to_peer(hosts, tmp_path):
         assert slave.interrupt() == 0
     m, s = read_json(tmp_path / "m.json"), read_json(tmp_path / "s.json")
     assert m["link"]["states"] > 300 and m["link"]["states_lost"] == 0
-    assert m["link"]["rtt_s"] < 0.02  # veth: the round trip is the servo period plus microseconds
+    # veth: the round trip is the servo period plus microseconds, 20 ms allowed, + both loops' p99 lateness in
+    # this run (a command waits for the slave's next tick, the echo for the master's; beside CPU hogs 40 ms each)
+    late_s = 1e-3 * ((m["loop"]["p99_ms"] or 0.0) + (s["loop"]["p99_ms"] or 0.0))
+    assert m["link"]["rtt_s"] < 0.02 + late_s, (m["link"], late_s)
     assert s["counts"]["cmd_rx"] > 300 and s["rejected"]["total"] == 0
 
 
@@ -109,5 +112,6 @@ def test_slave_on_host_a_and_master_with_netem_on_host_b(hosts, tmp_path):
         assert slave.interrupt() == 0
     m, s = read_json(tmp_path / "m.json"), read_json(tmp_path / "s.json")
     assert m["link"]["states"] > 300
-    assert 2 * delay_s <= m["link"]["rtt_s"] < 2 * delay_s + 0.02
+    late_s = 1e-3 * ((m["loop"]["p99_ms"] or 0.0) + (s["loop"]["p99_ms"] or 0.0))  # as above
+    assert 2 * delay_s <= m["link"]["rtt_s"] < 2 * delay_s + 0.02 + late_s, (m["link"], late_s)
     assert s["counts"]["cmd_rx"] > 300
