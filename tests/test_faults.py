@@ -235,7 +235,8 @@ def test_when_commands_stop_the_slave_holds_within_its_gap_plus_one_period_with_
     assert max(abs(m["motor_N"]) for m in holding) <= HOLD_LIMIT_N + 1e-9
     assert {m["cmd_seq"] for m in holding} == {first_hold["cmd_seq"]}
     # and the arm stands still 0.3 s into the hold, within 5 mm of where it was
-    still = [m for t, m in states[i:j] if t > states[i][0] + 0.3]
+    # (0.3 s of the slave's own time: 300 states at one per 1 kHz tick, whatever the test's receive delays)
+    still = [m for _, m in states[i + 300:j]]
     assert still and max(abs(m["xd_s"]) for m in still) < 0.002
     assert max(m["x_s"] for m in still) - min(m["x_s"] for m in still) < 0.0005
     assert abs(still[-1]["x_s"] - first_hold["x_s"]) < 0.005
@@ -781,8 +782,8 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
     m2s, s2m = ns_["shapers"]["m2s.cmd"], ns_["shapers"]["s2m.state"]
     assert m2s["duplicated"] > 50 and m2s["reordered"] > 50 and s2m["duplicated"] > 50 and s2m["reordered"] > 50
     # every command that reached the slave was decoded; the old ones (netem's duplicates and overtaken ones, and
-    # the replays) were refused by sequence number. `cmd` goes out with congestion control *drop* (only the newest
-    # matters), so a burst (a duplicate and a replay at once) may lose a message or two on the way: counted here
+    # the replays) were refused by sequence number. netem forwards `cmd` with congestion control *block* (issue 15:
+    # with *drop*, a burst was thinned whenever a loaded machine starved Zenoh's transmit thread); the 3 % kept
     sent_to_slave = m2s["delivered"] - ns_["control"]["cut_dropped"]["m2s"] + len(replays)
     assert 0.97 * sent_to_slave <= st["counts"]["cmd_rx"] <= sent_to_slave, (st["counts"]["cmd_rx"], m2s, len(replays))
     assert st["stale_commands"] >= 0.97 * len(replays) and len(replays) > 300

@@ -116,6 +116,8 @@ def test_real_processes_at_30s_one_way_close_the_loop_with_buffers_sized_from_de
     assert netem.interrupt() == 0
     assert slave.interrupt() == 0
     ms, ns_, ss = (read_json(r["dir"] / f"{x}.json") for x in ("master", "netem", "slave"))
+    # 50 ms: on top of netem's 2 x 30 s come both loops' lateness (the command's tick, the echo's tick: medians of
+    # 3-6 ms beside a CPU hog per core, docs/performance.md) and netem's publish lateness (sub-ms)
     assert abs(ms["link"]["rtt_s"] - 2 * DELAY_S) < 0.05, ms["link"]
     assert ms["link"]["max_round_trip_s"] == 200.0 and ms["link"]["unanswerable"] == 0, ms["link"]
     # the slave touched the object 30 s after the master's command to, the master heard of it 30 s later and moved
