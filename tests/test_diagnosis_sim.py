@@ -11,6 +11,10 @@ import pytest
 
 from tests.conftest import TEELOP
 
+# six paper-length simulations, each diagnosed: about a minute on an idle 2-core machine (make test runs it,
+# make test-fast leaves it out)
+pytestmark = pytest.mark.slow
+
 
 def _sim(tmp_path, *args):
     out = tmp_path / "run"

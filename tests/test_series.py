@@ -17,6 +17,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from common.series import SeriesLog, read_spill
 from nodes_util import ROOT, Proc, free_ports, processes, read_json, robot_id
@@ -81,6 +82,7 @@ def test_a_spill_that_fails_is_said_once_and_later_rows_are_counted_not_kept(tmp
     assert np.array_equal(z["t"], np.arange(1000, 1050) * 1e-3)
 
 
+@pytest.mark.network  # starts slave node processes (not for make test-fast)
 def test_a_slave_recording_for_seconds_spills_and_its_npz_is_continuous_and_a_killed_one_leaves_whole_chunks(
         tmp_path):
     pa, pb = free_ports(2)
@@ -109,6 +111,7 @@ def test_a_slave_recording_for_seconds_spills_and_its_npz_is_continuous_and_a_ki
     assert len(r["t"]) >= 2000 and len(r["t"]) % 500 == 0 and np.allclose(np.diff(r["t"]), 1e-3, atol=1e-9)
 
 
+@pytest.mark.network  # starts slave node processes (not for make test-fast)
 def test_a_node_run_without_record_still_leaves_a_recording_and_no_record_leaves_none(tmp_path):
     runs = tmp_path / "runs"  # what Proc gives as TELEOP_RUNS_DIR
     blocked = tmp_path / "blocked"
