@@ -101,14 +101,19 @@ def test_a_slave_recording_for_seconds_spills_and_its_npz_is_continuous_and_a_ki
         b.proc.wait(timeout=10)
     z = np.load(tmp_path / "a" / "slave_log.npz")
     t = z["t"]
-    assert len(t) > 2500 and np.allclose(np.diff(t), 1e-3, atol=1e-9)  # every period once, in order, across chunks
-    assert not (tmp_path / "a" / "slave_log.spill").exists()
     st = read_json(tmp_path / "a.json")
+    # every period once, in order, across chunks: as many rows as the loop ticked (its stats), each 1 ms after the
+    # one before, up to the end of its --duration; more than two 0.5 s chunks whatever its set-up took (the first
+    # tick comes after it: 0.3-0.6 s beside CPU hogs)
+    assert len(t) == st["loop"]["ticks"] and len(t) > 1000 and abs(t[-1] - 3.0) < 1e-6, (len(t), st["loop"], t[-1])
+    assert np.allclose(np.diff(t), 1e-3, atol=1e-9)
+    assert not (tmp_path / "a" / "slave_log.spill").exists()
     assert st["recording"]["series_failed"] is None and st["recording"]["series_dropped_rows"] == 0
     # the killed one: no npz, but its whole chunks (500 rows each) read back, continuous
     assert not (tmp_path / "b" / "slave_log.npz").exists()
     r = read_spill(tmp_path / "b" / "slave_log.spill")
-    assert len(r["t"]) >= 2000 and len(r["t"]) % 500 == 0 and np.allclose(np.diff(r["t"]), 1e-3, atol=1e-9)
+    # at least two whole chunks in its 3.5 s (how many more depends on how long its start-up took on this machine)
+    assert len(r["t"]) >= 1000 and len(r["t"]) % 500 == 0 and np.allclose(np.diff(r["t"]), 1e-3, atol=1e-9)
 
 
 @pytest.mark.network  # starts slave node processes (not for make test-fast)
