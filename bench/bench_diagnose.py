@@ -11,7 +11,7 @@ Prints one JSON object per line:
   8, 16 or 32 synthetic user terms (registered like ``--effects-file`` terms);
 * ``{"bench": "report", ...}``  the HTML page and plots for the longest record.
 
-Data: ``tests/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
+Data: ``tests/helpers/csvgen.py`` (hidden Coulomb friction), written as a plain CSV.
 
     .venv/bin/python bench/bench_diagnose.py [--lengths 37.5,75,150,300,600] [--library-at 600] [--repeat 3]
 """
@@ -32,11 +32,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-import csvgen  # noqa: E402
+from tests.helpers import csvgen  # noqa: E402
 
-from common import diagnose_cli as CLI  # noqa: E402
+from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 
@@ -116,7 +115,7 @@ def main(argv=None) -> int:
             row["extra_terms"] = k
             print(json.dumps(row), flush=True)
         if dg is not None:
-            from common import diagnose_report
+            from common.diagnosis import report_html as diagnose_report
 
             t0 = time.perf_counter()
             diagnose_report.write_report(dg, Path(tmp) / "report", "bench")

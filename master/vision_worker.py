@@ -45,7 +45,10 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common import rt, wire
+from common import wire
+from common.jpeg import encode_jpeg
+from common.shell import runtime as rt
+from master.fusion import MasterVision
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
 
@@ -108,11 +111,11 @@ class VisionCore:
     """MasterVision fed with snapshots: one :meth:`process` per frame, a plain dict back (picklable)."""
 
     def __init__(self, uses_geometry: bool, *, horizon_s: float = 120.0, frame_shape=(480, 640),
-                 max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0):
-        from .fusion import MasterVision
-
+                 max_age_s: float = 2.0, quality: int = 80, want_jpeg: bool = False, record_every: int = 0,
+                 target=None):
         self.view = _ModelView(uses_geometry)
-        self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s)
+        self.vision = MasterVision(self.view, frame_shape=tuple(frame_shape), max_age_s=max_age_s,
+                                   **({} if target is None else {"target": target}))
         self.vision.set_horizon(horizon_s)
         self.quality = int(quality)
         self.want_jpeg = bool(want_jpeg)
@@ -171,8 +174,6 @@ class VisionCore:
         out["frame"] = (res.t_s, res.capture_t_s, res.capture_master_t_s, dict(res.error), res.corrected)
         keep = self.record_every > 0 and (self.results - 1) % self.record_every == 0
         if keep or self.want_jpeg:
-            from slave.camera import encode_jpeg
-
             out["jpeg"] = encode_jpeg(res.image_bgr, self.quality)
         out["keep"] = keep
 
@@ -196,7 +197,7 @@ class VisionWorker:
     ``on_result(frame, jpeg)`` (optional) is called in the worker's thread for
     every frame that gave an overlay, with a :class:`FrameSummary` and the
     overlaid frame as JPEG (``None`` unless ``want_jpeg`` or it was recorded).
-    ``recorder`` (a ``common.recording.Recorder``, which is thread-safe)
+    ``recorder`` (a ``common.shell.recording.Recorder``, which is thread-safe)
     receives every ``record_every``-th overlaid frame as
     ``foxglove.CompressedImage`` on ``topic``.
     """
@@ -204,13 +205,13 @@ class VisionWorker:
     def __init__(self, vm, *, mode: str = "process", horizon_s: float = 120.0, frame_shape=(480, 640),
                  max_age_s: float = 2.0, recorder=None, topic: str = "teleop/overlay", record_every: int = 5,
                  quality: int = 80, on_result=None, want_jpeg: bool = False, log=None, max_records: int = 200_000,
-                 clock=time.monotonic):
+                 clock=time.monotonic, target=None):
         if mode not in MODES:
             raise ValueError(f"vision mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
         self._core_kwargs = dict(uses_geometry=vm.uses_geometry, horizon_s=horizon_s, frame_shape=tuple(frame_shape),
                                  max_age_s=max_age_s, quality=quality, want_jpeg=want_jpeg,
-                                 record_every=max(1, int(record_every)) if recorder is not None else 0)
+                                 record_every=max(1, int(record_every)) if recorder is not None else 0, target=target)
         self._positions: deque = deque()
         # what the loop hands over between two frames, bounded for a master that never gets a frame and a child
         # that is slow for a while: snapshots over the prediction history's span (the longest round trip) at
@@ -287,6 +288,12 @@ class VisionWorker:
     def start(self) -> "VisionWorker":
         self._thread.start()
         return self
+
+    def __enter__(self) -> "VisionWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def close(self, timeout_s: float = 3.0) -> None:
         with self._cond:

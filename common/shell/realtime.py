@@ -48,7 +48,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
-__all__ = ["RealtimePolicy", "RealtimeReport", "GcPacer", "apply", "add_arguments", "policy_from_args", "SYSTEM"]
+__all__ = ["RealtimePolicy", "RealtimeReport", "GcPacer", "apply", "policy_from", "start", "finish", "SYSTEM"]
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 DEFAULT_PRIORITY = 80
@@ -226,38 +226,24 @@ class GcPacer:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# the nodes' flags and the scenario key
+# what the nodes call (their flags are in common/app/node_cmds.py)
 
-def add_arguments(p) -> None:
-    """``--realtime``, ``--rt-priority``, ``--cpu`` (every node that runs a loop)."""
-    p.add_argument("--realtime", action="store_true", default=None,
-                   help="run the loop under SCHED_FIFO with locked memory and a paced garbage collector (needs root "
-                        "or CAP_SYS_NICE; refused: one line and a normal run; default: the scenario's "
-                        "[realtime] enabled, off)")
-    p.add_argument("--rt-priority", type=int, metavar="P", help=f"SCHED_FIFO priority 1..99 of the loop (default "
-                   f"{DEFAULT_PRIORITY}; Zenoh's threads run at P-1)")
-    p.add_argument("--cpu", type=int, metavar="N", help="with --realtime: pin the loop's thread to CPU N")
-
-
-def policy_from_args(args, section=None) -> RealtimePolicy:
-    """The flags over the scenario's ``[realtime]`` section (``section``: its dataclass, or None)."""
-    enabled = getattr(args, "realtime", None)
+def policy_from(enabled: bool | None, priority: int | None, cpu: int | None, section=None) -> RealtimePolicy:
+    """The flags (None: not given) over the scenario's ``[realtime]`` section (its dataclass, or None)."""
     if enabled is None:
         enabled = bool(getattr(section, "enabled", False))
-    prio = getattr(args, "rt_priority", None)
-    if prio is None:
-        prio = int(getattr(section, "priority", DEFAULT_PRIORITY))
-    cpu = getattr(args, "cpu", None)
+    if priority is None:
+        priority = int(getattr(section, "priority", DEFAULT_PRIORITY))
     if cpu is None:
         sc = getattr(section, "cpu", -1)
         cpu = None if sc is None or int(sc) < 0 else int(sc)
-    return RealtimePolicy(enabled=bool(enabled), priority=int(prio), cpu=cpu)
+    return RealtimePolicy(enabled=bool(enabled), priority=int(priority), cpu=cpu)
 
 
-def start(args, loop, who: str, section=None, log=None) -> RealtimeReport:
-    """In a node, right after ``rt.prepare_process()``: apply the policy, give ``loop`` its GC pacer, log one
-    line. Returns the report for the node's stats (``report.gc_pacer`` is filled by :func:`finish`)."""
-    rep = apply(policy_from_args(args, section))
+def start(policy: RealtimePolicy, loop, who: str, log=None) -> RealtimeReport:
+    """In a node, right after ``runtime.prepare_process()``: apply the policy, give ``loop`` (or None) its GC pacer,
+    log one line. Returns the report for the node's stats (:func:`finish` adds the pacer's figures)."""
+    rep = apply(policy)
     if rep.gc == "paced" and loop is not None:
         loop.idle = GcPacer(0.5 * loop.period_s)  # half a period left after the work: room for a collection
     if log is not None and rep.requested:
