@@ -42,6 +42,7 @@ import errno
 import json
 import math
 import sys
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +50,7 @@ import zenoh
 
 from common import terms as terms_mod
 from common import wire
+from common.shell import realtime
 from common.shell import runtime as rt
 from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
 from master import series as master_series
@@ -90,6 +92,7 @@ class MasterOptions:
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
     effects_files: tuple = ()               # user effect files, loaded by the live-diagnosis child as here
+    realtime: realtime.RealtimePolicy = dataclasses.field(default_factory=realtime.RealtimePolicy)  # --realtime
 
 
 def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOptions, *, rec=None,
@@ -187,6 +190,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         rt.log(f"master {robot}: running, scenario {opts.scenario}, correction {opts.correction}, commands "
                f"{opts.cmd_rate_hz:g} Hz, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(opts.realtime, loop, f"master {robot}", rt.log)
         f_felt = 0.0
         model_seq = 0
         next_model_t = 0.0
@@ -281,7 +285,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     summary = {
         "node": "master", "robot": robot, "scenario": opts.scenario, "correction": opts.correction, "seed": opts.seed,
         "t_end_s": t, "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
+        "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,

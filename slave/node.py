@@ -29,12 +29,14 @@ import math
 import multiprocessing as mp
 import threading
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from common import wire
+from common.shell import realtime
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
@@ -161,6 +163,7 @@ class SlaveOptions:
     record_dir: Path | None = None   # with ``rec``: the npz and stats go here at exit
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
+    realtime: realtime.RealtimePolicy = dataclasses.field(default_factory=realtime.RealtimePolicy)  # --realtime
 
 
 def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveOptions, *, rec=None,
@@ -215,6 +218,7 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         rt.log(f"slave {robot}: running, scenario {opts.scenario}, state {opts.state_rate_hz:g} Hz, watchdog "
                f"{opts.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(opts.realtime, loop, f"slave {robot}", rt.log)
         state_seq = params_seq = 0
         next_state_t = 0.0
         next_status_t = opts.status_every_s if opts.status_every_s > 0 else math.inf
@@ -305,7 +309,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
     summary = {
         "node": "slave", "robot": robot, "scenario": opts.scenario, "seed": opts.seed, "t_end_s": t,
         "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
+        "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
         "inbox_dropped": inbox.dropped, "watchdog_trips": slave.watchdog_trips, "stale_commands": slave.stale_commands,
         "late_commands": slave.late_commands,

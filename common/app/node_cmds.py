@@ -18,7 +18,7 @@ from common import wire
 from common.app import build, scenario
 from common.app.scenario import ScenarioError
 from common.app.zenoh_flags import add_zenoh_arguments, config_from_args
-from common.shell import effects
+from common.shell import effects, realtime
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import make_config
@@ -98,8 +98,24 @@ def _stats_path(args):
 # ---------------------------------------------------------------------------------------------------------
 # teleop slave
 
+def realtime_arguments(p) -> None:
+    """``--realtime``, ``--rt-priority``, ``--cpu`` (every node that runs a loop; common.shell.realtime)."""
+    p.add_argument("--realtime", action="store_true", default=None,
+                   help="run the loop under SCHED_FIFO with locked memory and a paced garbage collector (needs root "
+                        "or CAP_SYS_NICE; refused: one line and a normal run; default: the scenario's "
+                        "[realtime] enabled, off)")
+    p.add_argument("--rt-priority", type=int, metavar="P", help=f"SCHED_FIFO priority 1..99 of the loop (default "
+                   f"{realtime.DEFAULT_PRIORITY}; the node's other threads run at P-1)")
+    p.add_argument("--cpu", type=int, metavar="N", help="with --realtime: pin the loop's thread to CPU N")
+
+
+def realtime_policy(args, section=None) -> realtime.RealtimePolicy:
+    return realtime.policy_from(args.realtime, args.rt_priority, args.cpu, section)
+
+
 def slave_arguments(p) -> None:
     add_common_node_arguments(p, role="slave")
+    realtime_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: listen on {SLAVE_DEFAULT_LISTEN})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the simulated hardware and environment (%s, or a TOML file)"
@@ -178,7 +194,7 @@ def slave_run(args) -> int:
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=backend.catch_up,
         frames_hz=args.frames, make_camera=build.camera_factory(sc, args.frames) if args.frames > 0 else None,
         record_dir=record_dir, record_chunk_s=args.record_chunk_s,
-        stats_path=_stats_path(args))
+        stats_path=_stats_path(args), realtime=realtime_policy(args, sc.realtime))
     return slave_node.serve(backend.hw, slave, conf, opts, rec=rec, view=backend.view)
 
 
@@ -187,6 +203,7 @@ def slave_run(args) -> int:
 
 def master_arguments(p) -> None:
     add_common_node_arguments(p, role="master")
+    realtime_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: connect to {MASTER_DEFAULT_CONNECT})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the a-priori beliefs and the operator's script (%s, or a TOML file)"
@@ -273,7 +290,8 @@ def master_run(args) -> int:
         console_allow_hosts=tuple(args.console_allow_host),
         diagnose_every_s=args.diagnose_every, diagnose_window_s=args.diagnose_window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, record_dir=record_dir,
-        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args), effects_files=tuple(args.effects_file))
+        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args), effects_files=tuple(args.effects_file),
+        realtime=realtime_policy(args, sc.realtime))
     return master_node.serve(master, operator, conf, opts, rec=rec, model_msg=model_msg)
 
 
@@ -317,6 +335,7 @@ def netem_arguments(p) -> None:
     p.add_argument("--control", metavar="FILE",
                    help="read link faults at run time from FILE ('-': stdin; a FIFO is reopened after each writer): "
                         "lines 'cut', 'hold' or 'pass', optionally followed by m2s or s2m (default both)")
+    realtime_arguments(p)
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="busy-wait the last US microseconds before a due time (default 200)")
 
@@ -370,5 +389,6 @@ def netem_run(args) -> int:
     opts = netem_node.NetemOptions(
         robot=robot, seed=args.seed, duration_s=args.duration, status_every_s=args.status_every,
         spin_s=max(0.0, args.spin_us) * 1e-6, control_path=args.control,
-        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args), max_held_bytes=budget)
+        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args), max_held_bytes=budget,
+        realtime=realtime_policy(args))
     return netem_node.serve(Link(cfg, seed=args.seed, byte_limit=budget), conf_m, conf_s, opts)
