@@ -30,7 +30,6 @@ Typical use (slave side, off the servo loop)::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np

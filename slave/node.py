@@ -286,12 +286,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     pf["seq"], pf["t"] = params_seq - 1, t
                     rec.write(k_params, t, pf)
             if series is not None:
-                c = slave.contact
-                cp = c.contact_position_m
                 x_true, f_true = truth_sample() if truth_sample is not None else (math.nan, math.nan)
-                series.add(t, reading.position_m, slave.f, motor, slave.servo.x_ref, 1.0 if c.in_contact else 0.0,
-                           math.nan if cp is None else cp, float(slave.applied_seq),
-                           0.0 if slave.applied_t is None else t - slave.applied_t, x_true, f_true,
+                series.add(*slave_series.row(t, slave, reading.position_m, motor, x_true, f_true),
                            WATCHDOG_CODE[slave.watchdog])
             if frames is not None:
                 sh = frames.shared

@@ -25,7 +25,6 @@ import csv
 import json
 import math
 import re
-import runpy
 import sys
 import time
 from pathlib import Path
