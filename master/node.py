@@ -42,6 +42,7 @@ import errno
 import json
 import math
 import sys
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +50,7 @@ import zenoh
 
 from common import terms as terms_mod
 from common import wire
+from common.shell import realtime
 from common.shell import runtime as rt
 from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
 from master import series as master_series
@@ -75,9 +77,12 @@ class MasterOptions:
     camera_quality: int = 80
     vision: bool = True                     # localise and overlay camera frames off the loop
     vision_worker: str = "process"          # "process" or "thread"
+    frame_shape: tuple = (480, 640)         # the slave's camera frames (rows, columns)
+    camera_target: object = None            # its calibration target (master.vision.CalibrationTarget; None: default)
     wait_for_vision_s: float | None = None  # hold the simulated operator until the camera has set the model up
     console_port: int | None = None         # serve the operator console (0: any free port)
     console_bind: str = "127.0.0.1"
+    console_allow_hosts: tuple = ()         # Host names the console is reached by besides its bind address
     diagnose_every_s: float = 5.0
     diagnose_window_s: float = 60.0
     duration_s: float | None = None         # None: until SIGINT/SIGTERM
@@ -86,6 +91,8 @@ class MasterOptions:
     record_dir: Path | None = None          # with ``rec``: the npz, stats and frames go here at exit
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
+    effects_files: tuple = ()               # user effect files, loaded by the live-diagnosis child as here
+    realtime: realtime.RealtimePolicy = dataclasses.field(default_factory=realtime.RealtimePolicy)  # --realtime
 
 
 def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOptions, *, rec=None,
@@ -109,7 +116,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     rejects = wire.RejectCounter()
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock)
+    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     vm = master.vm
     link = master.link
     t = 0.0
@@ -118,7 +125,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         vw = VisionWorker(vm, mode=opts.vision_worker, recorder=rec, topic=f"teleop/{robot}/overlay",
                           record_every=opts.camera_record_every, quality=opts.camera_quality,
                           want_jpeg=opts.console_port is not None, clock=clock, horizon_s=opts.max_round_trip_s,
-                          log=lambda line: rt.log(f"master {robot}: {line}"))
+                          log=lambda line: rt.log(f"master {robot}: {line}"), frame_shape=opts.frame_shape,
+                          target=opts.camera_target)
     vision_hold = vw is not None and opts.wait_for_vision_s is not None and opts.wait_for_vision_s > 0
     scripted_start_s = operator.p.start_s
     if vision_hold:
@@ -132,8 +140,15 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
             try:
                 console = Console(port, bind=opts.console_bind, master=master, operator=operator, loop=loop,
                                   vision=vw, log=rt.log, diag_window_s=opts.diagnose_window_s,
-                                  loop_summary=loop.summary, info=info)
+                                  loop_summary=loop.summary, info=info, allow_hosts=opts.console_allow_hosts)
                 break
+            except ValueError as e:  # a bind or allow-list the guard refuses (master.console_guard)
+                print(f"teleop master: error: {e}", file=sys.stderr)
+                if rec is not None:
+                    rec.close()
+                if vw is not None:
+                    vw.close()
+                return 2
             except OSError as e:
                 if port != 0 and e.errno == errno.EADDRINUSE:
                     rt.log(f"master {robot}: console: port {port} is taken; serving on a free port instead")
@@ -169,12 +184,13 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
             if opts.diagnose_every_s > 0:
                 diag = stack.enter_context(LiveDiagnosis(
                     console.diagnosis_data, console.on_diagnosis, every_s=opts.diagnose_every_s,
-                    log=lambda line: rt.log(f"master {robot}: {line}")).start())
+                    log=lambda line: rt.log(f"master {robot}: {line}"), effects_files=opts.effects_files).start())
         pub_cmd = publisher(session, k_cmd, channel="cmd")
         pub_model = publisher(session, k_model, channel="model")
         rt.log(f"master {robot}: running, scenario {opts.scenario}, correction {opts.correction}, commands "
                f"{opts.cmd_rate_hz:g} Hz, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(opts.realtime, loop, f"master {robot}", rt.log)
         f_felt = 0.0
         model_seq = 0
         next_model_t = 0.0
@@ -273,7 +289,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     summary = {
         "node": "master", "robot": robot, "scenario": opts.scenario, "correction": opts.correction, "seed": opts.seed,
         "t_end_s": t, "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
+        "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,

@@ -55,6 +55,7 @@ from pathlib import Path
 import zenoh
 
 from common import wire
+from common.shell import realtime
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
@@ -63,6 +64,7 @@ from netem.faults import LinkFaults
 from netem.shaper import CHANNELS, ChannelShaper, Link, ShapeConfig
 
 
+MAX_HELD_MIB = 32.0  # byte budget per channel: 60 s of 1 kHz state (~300 B) or of 10 Hz frames (~40 kB) fits
 DIRECTION_OF = {"cmd": "m2s", "model": "m2s", "state": "s2m", "params": "s2m", "frame": "s2m"}
 
 
@@ -93,6 +95,9 @@ class NetemOptions:
     control_path: str | None = None   # run-time faults: a file, a FIFO or "-" (stdin)
     record_dir: Path | None = None    # DIR/netem.mcap and DIR/netem_stats.json
     stats_path: Path | None = None
+    max_held_bytes: int = int(MAX_HELD_MIB * 2**20)  # byte budget of the arrivals not yet offered (and of each
+    #                                                  delay line, given to ``Link``): issue 13, item 9
+    realtime: realtime.RealtimePolicy = dataclasses.field(default_factory=realtime.RealtimePolicy)  # --realtime
 
 
 def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOptions) -> int:
@@ -109,7 +114,8 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
         return time.monotonic() - t0
 
     wake = threading.Event()
-    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake)
+    budget = opts.max_held_bytes
+    inbox = Inbox(maxlen=1_000_000, clock=clock, event=wake, max_bytes=budget)
     rec = None
     if opts.record_dir is not None:
         Path(opts.record_dir).mkdir(parents=True, exist_ok=True)
@@ -138,6 +144,8 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
             for c in (("cmd", "model") if d == "m2s" else ("state", "params", "frame")):
                 rt.log(f"netem {robot}: {d}.{c}: {_describe_shape(cfg.resolve(d, c))}")
         rt.prepare_process()
+        rt_report = realtime.start(opts.realtime, None, f"netem {robot}", rt.log)
+        pace = realtime.GcPacer(0.0005) if rt_report.gc == "paced" else None  # collect in waits of 0.5 ms or more
         next_status = opts.status_every_s if opts.status_every_s > 0 else math.inf
         last_counts = {k: 0 for k in shapers}
         last_status_t = 0.0
@@ -179,7 +187,7 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
                     for due, (key, payload) in sh.pop_due_timed(now):
                         pub = pubs.get(key)
                         if pub is None:
-                            pub = pubs[key] = publisher(other[d], key, channel=chan)
+                            pub = pubs[key] = publisher(other[d], key, channel=chan, block=True)  # no loss but the configured
                         pub.put(payload)
                         if faults.counts_lateness(d, due):
                             late.add(max(0.0, clock() - due))
@@ -218,6 +226,9 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
             if inbox.q:
                 continue
             wait_s = target - clock() - spin
+            if wait_s > 0 and pace is not None:
+                pace(wait_s)
+                wait_s = target - clock() - spin
             if wait_s > 0:
                 if wake.wait(min(wait_s, 0.5)):
                     continue  # something arrived: offer it first
@@ -230,7 +241,9 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
     summary = {"node": "netem", "robot": robot, "t_end_s": now, "stopped_by": "signal %s" % stop.signal if stop.signal
                else "duration", "config": {f"{d}.{c}": _shape_dict(cfg.resolve(d, c)) for d, c in shapers},
                "shapers": stats, "counts": counts, "inbox_dropped": inbox.dropped,
-               "forward_lateness": late.summary(0.0), "cpu_s": rt.cpu_seconds(),
+               "inbox_over_budget": inbox.over_budget, "max_held_bytes": budget,
+               "forward_lateness": late.summary(0.0), "realtime": realtime.finish(rt_report, pace),
+               "cpu_s": rt.cpu_seconds(),
                "control": faults.summary(),
                "recording": None if rec is None else {"failed": rec.failed, "dropped": rec.dropped,
                                                       "messages": rec.message_count}}

@@ -29,12 +29,14 @@ import math
 import multiprocessing as mp
 import threading
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from common import wire
+from common.shell import realtime
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
@@ -42,12 +44,13 @@ from slave.camera import SimCamera, encode_jpeg
 from slave.hal import Hardware, Lifecycle, SimulatorView
 from slave import series as slave_series
 from slave.series import SLAVE_LOG_COLUMNS, WATCHDOG_CODE
+from slave.model_gate import ModelGate
 from slave.servo import SlaveController
 
 
 
 def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
-                 topic: str) -> None:
+                 topic: str, make_camera=None) -> None:
     """The camera process: render, encode, hand the wire message to the slave.
 
     Runs in its own process (own GIL): rendering a 640x480 frame and encoding
@@ -63,7 +66,8 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
     rec = None
     if record_path:
         rec = Recorder(record_path, node="slave-camera", clock="monotonic")
-    cam = SimCamera(fps=rate_hz, seed=seed)
+    # the back-end's camera (built here, in the child): the built-in renderer, or MuJoCo's for the mujoco back-end
+    cam = make_camera() if make_camera is not None else SimCamera(fps=rate_hz, seed=seed)
     period = 1.0 / rate_hz
     next_t = time.monotonic()
     seq = 0
@@ -91,13 +95,15 @@ def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, re
 class _Camera:
     """The simulated camera in a child process, and the thread that publishes its frames."""
 
-    def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80):
+    def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80,
+                 make_camera=None):
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         self.shared = ctx.Array("d", 5, lock=False)
         self._stop = ctx.Event()
         self._rx, tx = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_camera_main, name="slave-camera", daemon=True,
-                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic))
+                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic,
+                                      make_camera))
         self.proc.start()
         tx.close()
         self.sent = 0
@@ -153,9 +159,11 @@ class SlaveOptions:
     spin_s: float = 0.00025
     catch_up: bool = False           # a back-end in tick time (simulated) has late periods caught up, not skipped
     frames_hz: float = 0.0           # camera frames from the simulator view (0: off)
+    make_camera: object = None       # picklable () -> camera, built in the camera child; None: the built-in one
     record_dir: Path | None = None   # with ``rec``: the npz and stats go here at exit
     record_chunk_s: float = 60.0
     stats_path: Path | None = None
+    realtime: realtime.RealtimePolicy = dataclasses.field(default_factory=realtime.RealtimePolicy)  # --realtime
 
 
 def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveOptions, *, rec=None,
@@ -178,7 +186,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
     counts = {"cmd_rx": 0, "model_rx": 0, "model_refused": 0, "states_sent": 0, "params_sent": 0, "master_restarts": 0,
               "frames_sent": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock)
+    model_gate = ModelGate()  # model changes: at most one a second (slave.model_gate)
+    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
     state_period = 1.0 / opts.state_rate_hz
     truth_sample = view.truth_sample if view is not None else None
     scene_sample = view.scene_sample if view is not None else None
@@ -199,7 +208,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         if opts.frames_hz > 0:
             frames = stack.enter_context(_Camera(opts.frames_hz, opts.seed, str(Path(opts.record_dir) /
                                                                               "slave_camera.mcap")
-                                                 if rec is not None else None, wire.key(robot, "frame")))
+                                                 if rec is not None else None, wire.key(robot, "frame"),
+                                                 make_camera=opts.make_camera))
             frames.publish_with(publisher(session, wire.key(robot, "frame"), channel="frame"))
         hw.configure()
         stack.callback(hw.close)
@@ -208,6 +218,7 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         rt.log(f"slave {robot}: running, scenario {opts.scenario}, state {opts.state_rate_hz:g} Hz, watchdog "
                f"{opts.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
         rt.prepare_process()
+        rt_report = realtime.start(opts.realtime, loop, f"slave {robot}", rt.log)
         state_seq = params_seq = 0
         next_state_t = 0.0
         next_status_t = opts.status_every_s if opts.status_every_s > 0 else math.inf
@@ -238,16 +249,25 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     if msg is None:
                         continue
                     counts["model_rx"] += 1
-                    before = slave.model_id
-                    if slave.on_model(t_rx, msg):
-                        rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
-                    elif int(msg["model_id"]) > before and getattr(slave, "model_error", ""):
-                        counts["model_refused"] += 1  # a term this slave does not know: current model kept
-                        rt.log(f"slave {robot}: {slave.model_error}")
+                    if int(msg["model_id"]) > slave.model_id:
+                        model_gate.offer(t_rx, msg)  # applied below, at most once a second
                 if rec is not None:
                     rec.write(key, t_rx, msg)
                 for why in slave.drain_refusals():  # decoded but implausible (common/semantic.py)
                     line = rejects.record(key, why, t)
+                    if line:
+                        rt.log(f"{who}: {line}")
+            model_msg = model_gate.take(t)
+            if model_msg is not None:
+                before = slave.model_id
+                if slave.on_model(t, model_msg):
+                    model_gate.applied(t)
+                    rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
+                elif int(model_msg["model_id"]) > before and getattr(slave, "model_error", ""):
+                    counts["model_refused"] += 1  # a term this slave does not know: current model kept
+                    rt.log(f"slave {robot}: {slave.model_error}")
+                for why in slave.drain_refusals():  # decoded but implausible (common/semantic.py)
+                    line = rejects.record(k_model, why, t)
                     if line:
                         rt.log(f"{who}: {line}")
             # ---- one servo period ----
@@ -274,12 +294,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     pf["seq"], pf["t"] = params_seq - 1, t
                     rec.write(k_params, t, pf)
             if series is not None:
-                c = slave.contact
-                cp = c.contact_position_m
                 x_true, f_true = truth_sample() if truth_sample is not None else (math.nan, math.nan)
-                series.add(t, reading.position_m, slave.f, motor, slave.servo.x_ref, 1.0 if c.in_contact else 0.0,
-                           math.nan if cp is None else cp, float(slave.applied_seq),
-                           0.0 if slave.applied_t is None else t - slave.applied_t, x_true, f_true,
+                series.add(*slave_series.row(t, slave, reading.position_m, motor, x_true, f_true),
                            WATCHDOG_CODE[slave.watchdog])
             if frames is not None:
                 sh = frames.shared
@@ -297,10 +313,13 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
     summary = {
         "node": "slave", "robot": robot, "scenario": opts.scenario, "seed": opts.seed, "t_end_s": t,
         "stopped_by": "signal %s" % stop.signal if stop.signal else "duration",
-        "loop": loop.summary(), "cpu_s": rt.cpu_seconds(), "counts": counts,
+        "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
+        "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
         "inbox_dropped": inbox.dropped, "watchdog_trips": slave.watchdog_trips, "stale_commands": slave.stale_commands,
-        "late_commands": slave.late_commands, "transit_rebases": slave.transit_rebases,
+        "late_commands": slave.late_commands,
+        "transit_rebases": slave.transit_rebases,
+        "model_changes": {"deferred": model_gate.deferred, "superseded": model_gate.superseded},
         "contact_episodes": slave.contact.episodes, "sals_samples": slave.sals_samples,
         "sensor_faults": slave.sensor_faults, "force_saturated": slave.saturated, "force_outliers": slave.outliers,
         "servo_gaps": slave.gaps, "drive_trips": getattr(hw, "drive_trips", None),

@@ -37,15 +37,14 @@ http://127.0.0.1:8765/ (``--console PORT``; a free port if that one is taken;
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-from common.app import scenario as scenario_mod
+from common.app import build, scenario as scenario_mod
+from common.app.processes import NodeProcess, free_ports
 from master.virtual_model import CORRECTIONS
 
 
@@ -70,94 +69,21 @@ def add_arguments(p) -> None:
     p.add_argument("--console-bind", metavar="ADDR", default=None,
                    help="address the console listens on (default 127.0.0.1 only; there is no authentication)")
     p.add_argument("--no-console", action="store_true", help="no operator console")
+    p.add_argument("--realtime", action="store_true", help="slave, netem and master run their loops with --realtime "
+                   "(SCHED_FIFO, locked memory; needs root or CAP_SYS_NICE, else each says so and runs normally)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    build.add_hardware_arguments(p)
     p.add_argument("--report-only", action="store_true",
                    help="start nothing: write the report from the recording already in OUT/recording (e.g. a "
                         "docker compose run); the delay is read from netem's stats there")
 
 
-def free_ports(n: int) -> list[int]:
-    socks, ports = [], []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-            ports.append(s.getsockname()[1])
-    finally:
-        for s in socks:
-            s.close()
-    return ports
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child
-    """Linux: the child gets SIGTERM if the demo dies (even by SIGKILL)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
-
-
-class Node:
-    """One child process: ``python -m common.app.cli ROLE ...``, stderr to a log file."""
+class Node(NodeProcess):
+    """One node of the demo: dies with the demo, in its own session (the demo stops the nodes in order)."""
 
     def __init__(self, role: str, argv: list[str], log_path: Path):
-        self.role = role
-        self.argv = [sys.executable, "-m", "common.app.cli", role, *argv]
-        self.log_path = log_path
-        self._log = open(log_path, "w")
-        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, preexec_fn=_die_with_parent if os.name == "posix" else None,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
-
-    def wait_for_line(self, text: str, timeout_s: float) -> bool:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if self.proc.poll() is not None:
-                return False
-            try:
-                if text in self.log_path.read_text(errors="replace"):
-                    return True
-            except OSError:
-                pass
-            time.sleep(0.05)
-        return False
-
-    def last_line(self, prefix: str) -> str:
-        try:
-            with open(self.log_path, "rb") as f:
-                f.seek(0, 2)
-                size = f.tell()
-                f.seek(max(0, size - 4096))
-                lines = f.read().decode(errors="replace").splitlines()
-        except OSError:
-            return ""
-        for ln in reversed(lines):
-            if ln.startswith(prefix):
-                return ln
-        return ""
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        p = self.proc
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGINT)
-                p.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-        self._log.close()
-        return p.returncode
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=5)
-        if not self._log.closed:
-            self._log.close()
+        super().__init__(role, argv, log_path, die_with_parent=True, new_session=True)
 
 
 def console_port(want: int, bind: str = "127.0.0.1") -> int:
@@ -178,7 +104,8 @@ def console_port(want: int, bind: str = "127.0.0.1") -> int:
 def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, robot: str = "r1",
                 correction: str | None = None, seed: int | None = None, ports: tuple[int, int] | None = None,
                 netem_set: list[str] = (), state_rate: float | None = None, progress=None, frames_hz: float = 0.0,
-                console: int | None = None, console_bind: str | None = None, on_master_up=None) -> dict:
+                console: int | None = None, console_bind: str | None = None, on_master_up=None,
+                slave_args: list[str] = (), realtime: bool = False) -> dict:
     """Run slave, netem and master until the master ends; returns {role: returncode}.
 
     ``frames_hz`` > 0: the slave publishes camera frames and the master holds
@@ -194,7 +121,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
         old.unlink()
     pa, pb = ports or free_ports(2)
     ep_a, ep_b = f"tcp/127.0.0.1:{pa}", f"tcp/127.0.0.1:{pb}"
-    common = ["--robot", robot, "--status-every", "1"]
+    common = ["--robot", robot, "--status-every", "1"] + (["--realtime"] if realtime else [])
     sc_args = ["--scenario", scenario] + (["--seed", str(seed)] if seed is not None else [])
     backstop = f"{duration_s + 2 * delay_s + 60:g}"  # each node also stops by itself, should the demo vanish
     nodes: dict[str, Node] = {}
@@ -202,10 +129,11 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
     try:
         nodes["slave"] = Node("slave", common + sc_args + ["--listen", ep_a, "--record", str(rec), "--duration", backstop]
                               + (["--state-rate", f"{state_rate:g}"] if state_rate else [])
-                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []), logs / "slave.log")
+                              + (["--frames", f"{frames_hz:g}"] if frames_hz > 0 else []) + list(slave_args),
+                              logs / "slave.log")
         if not nodes["slave"].wait_for_line("running", 30):
             raise RuntimeError(f"the slave did not start; see {logs / 'slave.log'}")
-        netem_args = ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
+        netem_args = (["--realtime"] if realtime else []) + ["--slave-connect", ep_a, "--master-listen", ep_b, "--delay", f"{delay_s:g}", "--record", str(rec),
                       "--duration", backstop, "--robot", robot, "--status-every", "1"]
         for s in netem_set:
             netem_args += ["--set", s]
@@ -221,7 +149,7 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
             margs += ["--no-vision"]
         if console is not None:
             margs += ["--console", str(console)] + (["--console-bind", console_bind] if console_bind else [])
-        nodes["master"] = Node("master", margs, logs / "master.log")
+        nodes["master"] = Node("master", margs + list(slave_args), logs / "master.log")  # the site's back-end too
         m = nodes["master"]
         if on_master_up is not None:
             if not m.wait_for_line("running", 30):
@@ -319,22 +247,12 @@ def report(out: Path, *, delay_s: float, scenario: str, plots: bool = True, wall
     if vision is not None:
         m.update(vision)
         images = _overlay_stills(rec, out, robot=(ms.get("robot") or "r1"))
-    report_mod.write_metrics(out / "metrics.json", m)
-    report_mod.write_csv(out / "master.csv", master, MASTER_COLUMNS)
-    report_mod.write_csv(out / "slave.csv", slave, SLAVE_COLUMNS)
-    report_mod.write_csv(out / "aligned.csv", aligned, ["t_cmd", "t_s", "f_v", "f_s", "x_v", "x_s", "x_m", "contact",
-                                                         "evaluated"])
-    if plots:
-        title = f"demo over Zenoh: {correction} correction, {delay_s:g} s one way through teleop netem"
-        report_mod.plot_fig5(out / "fig5.png", master, aligned, title)
-        report_mod.plot_fig7(out / "fig7.png", aligned, title)
-        report_mod.write_html(out / "index.html", f"teleop demo — {title}", m, ["fig5.png", "fig7.png"] + images, [
-            "three processes (slave, netem, master) over Zenoh on loopback; slave time aligned to master time by the "
-            "echoed command sequence number",
-            "recording/*.mcap: every message each node sent and received (Foxglove opens them; "
-            "`teleop export DIR --csv` writes CSV)",
-            "slave.csv has columns t, x, f: `teleop diagnose slave.csv` analyses it",
-        ])
+    title = f"demo over Zenoh: {correction} correction, {delay_s:g} s one way through teleop netem"
+    report_mod.write_run(out, m, master, slave, aligned, title=title, heading="teleop demo", images=images, plots=plots,
+                         notes=["three processes (slave, netem, master) over Zenoh on loopback; slave time aligned to "
+                                "master time by the echoed command sequence number",
+                                "recording/*.mcap: every message each node sent and received (Foxglove opens them; "
+                                "`teleop export DIR --csv` writes CSV)"])
     return m
 
 
@@ -465,7 +383,8 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
-                            on_master_up=master_up)
+                            on_master_up=master_up, slave_args=build.hardware_args(args),
+                            realtime=args.realtime)
     except RuntimeError as e:
         print(f"\nteleop demo: error: {e}", file=sys.stderr)
         return 1

@@ -22,7 +22,7 @@ from master import series as master_series
 from master.fusion import MasterVision
 from master.series import MASTER_COLUMNS
 from slave import series as slave_series
-from slave.camera import SimCamera, encode_jpeg
+from slave.camera import encode_jpeg
 from slave.series import SLAVE_COLUMNS
 
 @dataclass
@@ -73,8 +73,9 @@ def run(sc: Scenario, *, progress=None, eq1_sign: float = -1.0) -> SimResult:
     if sc.camera.enabled:
         if view is None:
             raise ScenarioError("camera.enabled: the camera needs a simulated back-end's view of its world")
-        cam = SimCamera(fps=sc.camera.fps, seed=sc.seed)
-        vision = MasterVision(master.vm)
+        cam = build.camera_factory(sc)()    # the back-end's camera
+        shape, target = build.master_view(sc)  # what the master expects of it: frame size, calibration target
+        vision = MasterVision(master.vm, frame_shape=shape, target=target)
         vision.set_horizon(4 * sc.link.delay_s + 10.0)
     mcols = {c: np.zeros(n) for c in MASTER_COLUMNS}
     scols = {c: np.zeros(n) for c in SLAVE_COLUMNS}

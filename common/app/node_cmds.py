@@ -8,6 +8,7 @@ back-end picked by name (``common.app.build``), and where the recording folder i
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -17,6 +18,7 @@ from common import wire
 from common.app import build, scenario
 from common.app.scenario import ScenarioError
 from common.app.zenoh_flags import add_zenoh_arguments, config_from_args
+from common.shell import effects, realtime
 from common.shell import runtime as rt
 from common.shell.recording import Recorder
 from common.shell.zenoh_session import make_config
@@ -52,6 +54,7 @@ def add_common_node_arguments(p, *, role: str) -> None:
     p.add_argument("--stats", metavar="FILE", help="write a JSON summary (loop lateness, counters) to FILE at exit")
     p.add_argument("--status-every", type=float, default=1.0, metavar="S",
                    help="status line to stderr every S seconds (0: none; default 1)")
+    p.add_argument("--effects-file", metavar="FILE", action="append", default=[], help=effects.HELP)
     p.add_argument("--spin-us", type=float, default=250.0, metavar="US",
                    help="busy-wait the last US microseconds before each deadline (default 250; 0: sleep only)")
 
@@ -95,8 +98,24 @@ def _stats_path(args):
 # ---------------------------------------------------------------------------------------------------------
 # teleop slave
 
+def realtime_arguments(p) -> None:
+    """``--realtime``, ``--rt-priority``, ``--cpu`` (every node that runs a loop; common.shell.realtime)."""
+    p.add_argument("--realtime", action="store_true", default=None,
+                   help="run the loop under SCHED_FIFO with locked memory and a paced garbage collector (needs root "
+                        "or CAP_SYS_NICE; refused: one line and a normal run; default: the scenario's "
+                        "[realtime] enabled, off)")
+    p.add_argument("--rt-priority", type=int, metavar="P", help=f"SCHED_FIFO priority 1..99 of the loop (default "
+                   f"{realtime.DEFAULT_PRIORITY}; the node's other threads run at P-1)")
+    p.add_argument("--cpu", type=int, metavar="N", help="with --realtime: pin the loop's thread to CPU N")
+
+
+def realtime_policy(args, section=None) -> realtime.RealtimePolicy:
+    return realtime.policy_from(args.realtime, args.rt_priority, args.cpu, section)
+
+
 def slave_arguments(p) -> None:
     add_common_node_arguments(p, role="slave")
+    realtime_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: listen on {SLAVE_DEFAULT_LISTEN})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the simulated hardware and environment (%s, or a TOML file)"
@@ -115,10 +134,11 @@ def slave_arguments(p) -> None:
                    help="publish camera frames of the simulated side-view camera at HZ on teleop/<robot>/frame "
                         "(0: off, the default); rendered and encoded in a child process, recorded (with --record) "
                         "to DIR/slave_camera.mcap")
+    build.add_hardware_arguments(p)
 
 
 def _slave_overrides(args) -> dict:
-    o: dict = {}
+    o: dict = build.hardware_overrides(args)
     if args.hidden:
         o["environment.hidden"] = list(args.hidden)
     if args.seed is not None:
@@ -131,7 +151,18 @@ def _slave_overrides(args) -> dict:
 
 
 
+def _load_effects(role: str, args) -> bool:
+    try:
+        effects.load_effects_files(args.effects_file)
+        return True
+    except effects.EffectsFileError as e:
+        print(f"teleop {role}: error: {e}", file=sys.stderr)
+        return False
+
+
 def slave_run(args) -> int:
+    if not _load_effects("slave", args):
+        return 2
     loaded = scenario.load_for_node("slave", args.robot, args.scenario, _slave_overrides(args))
     if loaded is None:
         return 2
@@ -161,8 +192,9 @@ def slave_run(args) -> int:
         robot=robot, scenario=sc.name, seed=sc.seed, dt_s=sc.dt_s, state_rate_hz=sc.link.state_rate_hz,
         watchdog_s=sc.slave.watchdog_s, sals_window=sc.sals.window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=backend.catch_up,
-        frames_hz=args.frames, record_dir=record_dir, record_chunk_s=args.record_chunk_s,
-        stats_path=_stats_path(args))
+        frames_hz=args.frames, make_camera=build.camera_factory(sc, args.frames) if args.frames > 0 else None,
+        record_dir=record_dir, record_chunk_s=args.record_chunk_s,
+        stats_path=_stats_path(args), realtime=realtime_policy(args, sc.realtime))
     return slave_node.serve(backend.hw, slave, conf, opts, rec=rec, view=backend.view)
 
 
@@ -171,6 +203,7 @@ def slave_run(args) -> int:
 
 def master_arguments(p) -> None:
     add_common_node_arguments(p, role="master")
+    realtime_arguments(p)
     add_zenoh_arguments(p, defaults=f" (default: connect to {MASTER_DEFAULT_CONNECT})")
     p.add_argument("--scenario", default="paper",
                    help="scenario for the a-priori beliefs and the operator's script (%s, or a TOML file)"
@@ -195,8 +228,12 @@ def master_arguments(p) -> None:
     p.add_argument("--console", type=int, metavar="PORT",
                    help="serve the operator console on http://127.0.0.1:PORT/ (0: any free port)")
     p.add_argument("--console-bind", metavar="ADDR", default="127.0.0.1",
-                   help="address the console listens on (default 127.0.0.1, this machine only; the console has "
-                        "no authentication: bind elsewhere only on a trusted network)")
+                   help="address the console listens on (default 127.0.0.1, this machine only). Beyond loopback "
+                        "every request needs the console's token ($TELEOP_CONSOLE_TOKEN, or one made at start; the "
+                        "URL printed at start carries it) and a Host named by --console-allow-host")
+    p.add_argument("--console-allow-host", action="append", default=[], metavar="NAME[:PORT]",
+                   help="a host name (or address) the console is reached by, besides its bind address "
+                        "(repeatable; needed with --console-bind 0.0.0.0): any other Host header is refused")
     p.add_argument("--diagnose-every", type=float, default=5.0, metavar="S",
                    help="with --console: run the diagnosis every S s (default 5; 0: never)")
     p.add_argument("--diagnose-window", type=float, default=60.0, metavar="S",
@@ -212,10 +249,11 @@ def master_arguments(p) -> None:
                    help="the longest round trip the master can answer (default: the scenario's "
                         "link.max_round_trip_s, 200 s): the tables of commands sent, of the model's history and of "
                         "the camera's prediction history hold S s each, so memory is S x their rates")
+    build.add_hardware_arguments(p)  # the slave site's back-end: what its camera sends
 
 
 def _master_overrides(args) -> dict:
-    o: dict = {}
+    o: dict = build.hardware_overrides(args)  # the slave site's back-end: its camera's frame size and target
     if args.correction is not None:
         o["correction"] = args.correction
     if args.seed is not None:
@@ -233,6 +271,8 @@ def _master_overrides(args) -> dict:
 
 
 def master_run(args) -> int:
+    if not _load_effects("master", args):
+        return 2
     loaded = scenario.load_for_node("master", args.robot, args.scenario, _master_overrides(args))
     if loaded is None:
         return 2
@@ -251,15 +291,18 @@ def master_run(args) -> int:
     conf = config_from_args(args, default_connect=[MASTER_DEFAULT_CONNECT])
     record_dir, rec = open_recording(args, "master", metadata={"robot": robot, "scenario": sc.name,
                                                                   "correction": sc.correction})
+    frame_shape, target = build.master_view(sc)
     opts = master_node.MasterOptions(
-        robot=robot, scenario=sc.name, correction=sc.correction, seed=sc.seed, dt_s=sc.dt_s,
+        frame_shape=frame_shape, camera_target=target, robot=robot, scenario=sc.name, correction=sc.correction, seed=sc.seed, dt_s=sc.dt_s,
         cmd_rate_hz=sc.link.cmd_rate_hz, delay_s=sc.link.delay_s, max_round_trip_s=sc.link.max_round_trip_s,
         apriori_rest_m=sc.apriori.rest_position_m, camera_record_every=sc.camera.record_every,
         camera_quality=sc.camera.quality, vision=not args.no_vision, vision_worker=args.vision_worker,
         wait_for_vision_s=args.wait_for_vision, console_port=args.console, console_bind=args.console_bind,
+        console_allow_hosts=tuple(args.console_allow_host),
         diagnose_every_s=args.diagnose_every, diagnose_window_s=args.diagnose_window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, record_dir=record_dir,
-        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args))
+        record_chunk_s=args.record_chunk_s, stats_path=_stats_path(args), effects_files=tuple(args.effects_file),
+        realtime=realtime_policy(args, sc.realtime))
     return master_node.serve(master, operator, conf, opts, rec=rec, model_msg=model_msg)
 
 
@@ -290,6 +333,10 @@ def netem_arguments(p) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any shaper field at any scope, e.g. s2m.frame.rate_bps=8e6, m2s.cmd.loss=0.01 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random effects (default 0)")
+    p.add_argument("--max-held-mib", type=float, default=netem_node.MAX_HELD_MIB, metavar="MIB",
+                   help=f"byte budget of each channel's delay line and of the arrivals not yet offered (default "
+                        f"{netem_node.MAX_HELD_MIB:g} MiB each): a message beyond it is dropped and counted "
+                        "(over_budget)")
     p.add_argument("--tc", metavar="IFACE", help="print the equivalent Linux tc netem commands for IFACE and exit")
     p.add_argument("--record", metavar="DIR", help="record every forwarded message to DIR/netem.mcap "
                    "(delivery time, one channel per key) and write DIR/netem_stats.json at exit")
@@ -299,6 +346,7 @@ def netem_arguments(p) -> None:
     p.add_argument("--control", metavar="FILE",
                    help="read link faults at run time from FILE ('-': stdin; a FIFO is reopened after each writer): "
                         "lines 'cut', 'hold' or 'pass', optionally followed by m2s or s2m (default both)")
+    realtime_arguments(p)
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="busy-wait the last US microseconds before a due time (default 200)")
 
@@ -333,6 +381,10 @@ def netem_run(args) -> int:
             print(f"teleop netem: error: {e}", file=sys.stderr)
             return 2
         return 0
+    if not (math.isfinite(args.max_held_mib) and args.max_held_mib > 0):
+        print(f"teleop netem: error: --max-held-mib must be > 0, got {args.max_held_mib:g}", file=sys.stderr)
+        return 2
+    budget = int(args.max_held_mib * 2**20)
 
     def side_conf(prefix, default_connect, default_listen, side_file):
         d = prefix.replace("-", "_")
@@ -348,5 +400,6 @@ def netem_run(args) -> int:
     opts = netem_node.NetemOptions(
         robot=robot, seed=args.seed, duration_s=args.duration, status_every_s=args.status_every,
         spin_s=max(0.0, args.spin_us) * 1e-6, control_path=args.control,
-        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args))
-    return netem_node.serve(Link(cfg, seed=args.seed), conf_m, conf_s, opts)
+        record_dir=Path(args.record) if args.record else None, stats_path=_stats_path(args), max_held_bytes=budget,
+        realtime=realtime_policy(args))
+    return netem_node.serve(Link(cfg, seed=args.seed, byte_limit=budget), conf_m, conf_s, opts)

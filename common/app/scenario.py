@@ -91,6 +91,8 @@ class CameraParams:
     fps: float = 10.0          # the sim's default; the slave node defaults to 30 fps
     quality: int = 80          # JPEG quality
     record_every: int = 5      # keep every n-th overlaid frame in the run's recording
+    width: int = 0             # frame size (px); 0: the back-end's default (simulated 640x480, mujoco 320x240)
+    height: int = 0
 
 
 @dataclass
@@ -107,10 +109,20 @@ class MasterSection:
 
 
 @dataclass
+class RealtimeSection:
+    """The nodes' real-time scheduling (``--realtime``, common.shell.realtime); the flags override it."""
+    enabled: bool = False
+    priority: int = 80
+    cpu: int = -1  # the loop's CPU; -1: any
+
+
+@dataclass
 class HardwareSection:
     """Which HAL back-end the slave drives, by name (``common.app.build.BACKENDS``)."""
 
     backend: str = "simulated"
+    scene: str = ""      # mujoco: the MJCF file ("" = the shipped rig, slave/scenes/rig.xml)
+    mapping: str = ""    # mujoco: the TOML mapping of its parts ("" = the shipped rig's, or rig.toml's names)
 
 
 @dataclass
@@ -135,6 +147,7 @@ class Scenario:
     model_change: ModelChange = field(default_factory=ModelChange)
     camera: CameraParams = field(default_factory=CameraParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
+    realtime: RealtimeSection = field(default_factory=RealtimeSection)
 
     # ---- derived --------------------------------------------------------------
     def true_environment(self) -> tuple[Model, list[float]]:
@@ -203,6 +216,13 @@ class Scenario:
             bad("camera.fps", f"must be in (0, 120], got {self.camera.fps}")
         if not (1 <= self.camera.quality <= 100) or self.camera.record_every < 1:
             bad("camera", "quality must be 1..100 and record_every >= 1")
+        if not all(v == 0 or 16 <= v <= 4096 for v in (self.camera.width, self.camera.height)):
+            bad("camera", f"width and height must be 16..4096 px, got {self.camera.width}x{self.camera.height}")
+        if self.hardware.backend == "mujoco":
+            for k in ("scene", "mapping"):
+                v = getattr(self.hardware, k)
+                if v and not Path(v).is_file():
+                    bad(f"hardware.{k}", f"is not a file: {v!r}")
         if self.slave.watchdog_s <= 0:
             bad("slave.watchdog_s", f"must be > 0, got {self.slave.watchdog_s}")
         if not self.master.max_feedback_force_N > 0:

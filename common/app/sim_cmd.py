@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 
 from common import metrics as metrics_mod
-from common.app import run_report as report, scenario as scenario_mod
+from common.app import build, run_report as report, scenario as scenario_mod
+from common.shell import effects
 from master.virtual_model import CORRECTIONS
 
 
@@ -24,6 +25,7 @@ def add_arguments(p) -> None:
     p.add_argument("--hidden", action="append", metavar="EFFECT", help="hide an effect in the environment "
                    "(coulomb, hunt_crossley, cubic_stiffness, quadratic_damping); repeatable")
     p.add_argument("--seed", type=int)
+    p.add_argument("--effects-file", metavar="FILE", action="append", default=[], help=effects.HELP)
     p.add_argument("--add-effect", action="append", metavar="EFFECT",
                    help="live diagnosis path: the master adds this term to the running model at --add-at; repeatable")
     p.add_argument("--add-at", type=float, metavar="S", help="master time of the model change (default: half the run)")
@@ -35,6 +37,7 @@ def add_arguments(p) -> None:
                         "(the operator waits one delay for the first frames, as the paper sets the model up from the camera first)")
     p.add_argument("--no-plots", action="store_true", help="skip PNG plots and the HTML page")
     p.add_argument("--quiet", action="store_true")
+    build.add_hardware_arguments(p)
 
 
 def overrides_from(args) -> dict:
@@ -51,6 +54,7 @@ def overrides_from(args) -> dict:
         o["seed"] = args.seed
     if getattr(args, "camera", False):
         o["camera.enabled"] = True
+    o.update(build.hardware_overrides(args))
     if args.add_effect:
         o["model_change.add_effects"] = list(args.add_effect)
         if args.add_at is not None:
@@ -61,8 +65,6 @@ def overrides_from(args) -> dict:
 def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
     """Run one scenario and write its outputs to ``out``; returns metrics."""
     from common.app.lockstep import run
-    from master.series import MASTER_COLUMNS
-    from slave.series import SLAVE_COLUMNS
 
     r = run(sc, progress=progress, eq1_sign=eq1_sign)
     m, aligned = metrics_mod.compute(
@@ -89,22 +91,13 @@ def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         # sim_speed depends on the machine; everything else is a pure function of the scenario
-        report.write_metrics(out / "metrics.json", m)
-        report.write_csv(out / "master.csv", r.master, MASTER_COLUMNS)
-        report.write_csv(out / "slave.csv", r.slave, SLAVE_COLUMNS)
-        report.write_csv(out / "aligned.csv", aligned, ["t_cmd", "t_s", "f_v", "f_s", "x_v", "x_s", "x_m", "contact", "evaluated"])
-        images = []
-        if r.frames:
-            images = _write_frames(out, r.frames)
-        if plots:
-            title = f"{sc.name}: {sc.correction} correction, {sc.link.delay_s:g} s one way"
-            report.plot_fig5(out / "fig5.png", r.master, aligned, title)
-            report.plot_fig7(out / "fig7.png", aligned, title)
-            report.write_html(out / "index.html", f"teleop sim — {title}", m, ["fig5.png", "fig7.png"] + images, [
-                "fig5: force and position of the master, the virtual arm and the slave (slave aligned to command time)",
-                "fig7: virtual force against the slave's measured force for the same command, and the error",
-                "slave.csv has columns t, x, f: `teleop diagnose slave.csv` analyses it",
-            ])
+        images = _write_frames(out, r.frames) if r.frames else []
+        title = f"{sc.name}: {sc.correction} correction, {sc.link.delay_s:g} s one way"
+        report.write_run(out, m, r.master, r.slave, aligned, title=title, heading="teleop sim", images=images,
+                         plots=plots, notes=[
+                             "fig5: force and position of the master, the virtual arm and the slave (slave aligned to "
+                             "command time)",
+                             "fig7: virtual force against the slave's measured force for the same command, and the error"])
     return m
 
 
@@ -130,13 +123,14 @@ def _write_frames(out: Path, frames) -> list[str]:
 
 def run(args) -> int:
     try:
+        effects.load_effects_files(args.effects_file)
         ov = overrides_from(args)
         if args.add_effect and args.add_at is None:
             ov["model_change.at_s"] = 0.5 * scenario_mod.load(args.scenario, {k: v for k, v in ov.items() if not k.startswith("model_change")}).duration_s
         sc = scenario_mod.load(args.scenario, ov)
         if sc.camera.enabled and sc.operator.start_s < sc.link.delay_s + 2.0:
             sc = scenario_mod.load(args.scenario, {**ov, "operator.start_s": sc.link.delay_s + 2.0})
-    except scenario_mod.ScenarioError as e:
+    except (scenario_mod.ScenarioError, effects.EffectsFileError) as e:
         print(f"teleop sim: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path("runs") / f"sim-{sc.name}-{sc.correction}"
@@ -151,7 +145,11 @@ def run(args) -> int:
             last[0] = now
             print(f"\r  simulated {t:6.1f} / {total:.0f} s", end="", file=sys.stderr, flush=True)
 
-    m = simulate(sc, out, eq1_sign=+1.0 if args.eq1_as_printed else -1.0, plots=not args.no_plots, progress=progress)
+    try:
+        m = simulate(sc, out, eq1_sign=+1.0 if args.eq1_as_printed else -1.0, plots=not args.no_plots, progress=progress)
+    except scenario_mod.ScenarioError as e:  # the back-end cannot be built (no mujoco, a bad scene or mapping)
+        print(f"\rteleop sim: error: {e}", file=sys.stderr)
+        return 2
     if not args.quiet:
         print("\r", end="", file=sys.stderr)
         print(f"scenario {sc.name}: correction {sc.correction}, delay {sc.link.delay_s:g} s one way, "

@@ -143,6 +143,9 @@ class PeriodicLoop:
         self._last_wake: float | None = None
         self._stats_t0 = self.t0
         self._cpu0 = time.process_time()
+        # idle(slack_s): called after a period's work when the deadline is still ahead (--realtime: the paced
+        # garbage collector, common.shell.realtime.GcPacer); None: nothing
+        self.idle = None
 
     def start(self) -> None:
         """Skip to the first deadline after now (call right before the loop, after set-up)."""
@@ -164,6 +167,9 @@ class PeriodicLoop:
                 self._work_max_s = work
         period = self.period_s
         deadline = self.t0 + self.k * period
+        if now < deadline and self.idle is not None:
+            self.idle(deadline - now)
+            now = clock()
         if now < deadline:
             sleep_s = deadline - now - self.spin_s
             if sleep_s > 0.0:
@@ -388,6 +394,10 @@ def decode_or_count(payload: bytes, kind: str, key: str, rejects, t_s: float, wh
     """``wire.decode(payload, kind)``, or ``None`` for a malformed message: counted in ``rejects`` (a
     ``wire.RejectCounter``) and logged, at most once per key per second, as one line starting with ``who``."""
     try:
+        if type(payload) is not bytes and hasattr(payload, "nbytes") and not isinstance(payload, memoryview):
+            # an Inbox's Oversize: a payload over its key's limit, never copied (issue 13, item 9)
+            raise wire.WireError(wire.OVERSIZE, f"{kind} payload {payload.nbytes} B > "
+                                                f"{wire.MAX_PAYLOAD_BYTES[kind]} B (not copied)")
         return wire.decode(payload, kind)
     except wire.WireError as e:
         line = rejects.record(key, e, t_s)

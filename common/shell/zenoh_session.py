@@ -11,7 +11,11 @@ Imperative shell. Three things live here (the flags that feed :func:`make_config
   ``--scout`` is given or the file switches it on: with it on, two peers on
   one machine find each other by themselves, and a master and a slave that
   are meant to talk only through ``teleop netem`` would bypass it. Nodes
-  therefore meet through explicit endpoints only.
+  therefore meet through explicit endpoints only. **A node listens only where
+  told** (``--listen`` or the file's ``listen.endpoints``; Zenoh's own default
+  is every interface on a random port) and **gossip is off** unless
+  ``--scout`` or the file switches it on: with gossip, a session connected
+  only to the slave was told the master's locators and connected to it.
 * :class:`Inbox`: what a subscriber callback does. Zenoh runs callbacks on
   its own threads; they must be short, so a callback only stamps the arrival
   time and appends ``(t_rx, key, bytes)`` to a bounded deque, which the
@@ -36,6 +40,7 @@ import zenoh
 __all__ = [
     "make_config",
     "Inbox",
+    "Oversize",
     "LivelinessWatch",
     "publisher",
 ]
@@ -55,12 +60,32 @@ def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    elif _unchosen(conf, "listen/endpoints"):  # Zenoh's default would listen on every interface (issue 13, 4)
+        conf.insert_json5("listen/endpoints", "[]")
     if scout:
         conf.insert_json5("scouting/multicast/enabled", "true")
     elif json.loads(conf.get_json("scouting/multicast/enabled")) is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if not scout and json.loads(conf.get_json("scouting/gossip/enabled")) is None:
+        # gossip on, a peer that connected only to the slave learnt the master's locators and was connected to it
+        conf.insert_json5("scouting/gossip/enabled", "false")
     _deepen_real_time_queue(conf)
+    if _unchosen(conf, "transport/link/rx/max_message_size"):  # Zenoh's default: 1 GiB reassembled per message
+        conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     return conf
+
+
+#: the largest message a session reassembles (Zenoh's default: 1 GiB): twice the largest valid payload (a frame,
+#: ``wire.MAX_PAYLOAD_BYTES["frame"]``, 2.06 MiB); a larger one is dropped by Zenoh before any of it reaches Python
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024
+
+
+def _unchosen(conf: zenoh.Config, path: str) -> bool:
+    """True when ``path`` still holds Zenoh's default (neither a flag nor the file chose it)."""
+    try:
+        return conf.get_json(path) == zenoh.Config().get_json(path)
+    except Exception:  # pragma: no cover - a Zenoh without this setting
+        return False
 
 
 #: batches the REAL_TIME transmission queue holds (Zenoh's default: 2). cmd and state are express (one message
@@ -88,6 +113,18 @@ def describe(conf: zenoh.Config) -> str:
             f"listen={g('listen/endpoints') or []} multicast={g('scouting/multicast/enabled')}")
 
 
+class Oversize:
+    """Stands for a payload an :class:`Inbox` refused to copy: only its length."""
+
+    __slots__ = ("nbytes",)
+
+    def __init__(self, nbytes: int):
+        self.nbytes = int(nbytes)
+
+    def __len__(self) -> int:
+        return self.nbytes
+
+
 class Inbox:
     """Bounded, thread-safe mailbox: Zenoh threads put, the loop drains.
 
@@ -96,8 +133,19 @@ class Inbox:
     loop clock, so arrival times and tick times compare).
     """
 
-    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004):
+    def __init__(self, maxlen: int = 100_000, clock=None, event=None, budget_s: float = 0.0004, limits=None,
+                 max_bytes: int | None = None):
         self.q: deque = deque()
+        # most payload bytes queued at once: a payload that would go beyond is dropped uncopied and counted in
+        # ``over_budget`` (the callback only adds to bytes_in, the drain only to bytes_out: no lock)
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
+        self.bytes_in = self.bytes_out = 0
+        self.over_budget = 0
+        # {channel (a key's last segment): most bytes}: a payload over its limit is not copied out of Zenoh (its
+        # length is read without a copy); an :class:`Oversize` of its length is queued instead, for the loop to
+        # count as refused (issue 13, item 9)
+        self.limits = dict(limits) if limits else None
+        self.oversize = 0
         self.budget_s = float(budget_s)  # longest a drain goes on (the caller's processing included); 0: no limit
         self.budget_hits = 0  # drains that stopped on the budget with messages left
         self.event = event  # a threading.Event set on every arrival (netem's loop waits on it)
@@ -114,7 +162,24 @@ class Inbox:
             except IndexError:  # pragma: no cover - drained meanwhile
                 pass
             self.dropped += 1
-        q.append((self.clock(), str(sample.key_expr), sample.payload.to_bytes()))
+        key = str(sample.key_expr)
+        payload = sample.payload
+        if self.max_bytes is not None:
+            n = len(payload)
+            if self.bytes_in - self.bytes_out + n > self.max_bytes:
+                self.over_budget += 1
+                return
+            self.bytes_in += n
+        if self.limits is not None:
+            n = len(payload)  # ZBytes.__len__: no copy
+            if n > self.limits.get(key.rsplit("/", 1)[-1], n):
+                q.append((self.clock(), key, Oversize(n)))
+                self.oversize += 1
+                self.received += 1
+                if self.event is not None:
+                    self.event.set()
+                return
+        q.append((self.clock(), key, payload.to_bytes()))
         self.received += 1
         if self.event is not None:
             self.event.set()
@@ -132,9 +197,12 @@ class Inbox:
                     self.budget_hits += 1
                 return
             try:
-                yield popleft()
+                item = popleft()
             except IndexError:
                 return
+            if self.max_bytes is not None:
+                self.bytes_out += len(item[2])
+            yield item
 
     def __len__(self) -> int:
         return len(self.q)
@@ -182,11 +250,16 @@ class LivelinessWatch:
             pass
 
 
-def publisher(session: zenoh.Session, key_expr: str, *, channel: str):
-    """A publisher with the QoS protocol.md suggests for the channel."""
+def publisher(session: zenoh.Session, key_expr: str, *, channel: str, block: bool = False):
+    """A publisher with the QoS protocol.md suggests for the channel.
+
+    ``block=True`` (cmd, state): wait for room in Zenoh's transmission queue instead of dropping. For a forwarder
+    (netem): a burst it releases -- a held backlog, 150 commands at once -- would otherwise be dropped silently
+    whenever Zenoh's transmit thread is a millisecond late (a loaded machine), loss its configuration never asked for.
+    """
     cc = zenoh.CongestionControl
     if channel in ("cmd", "state"):
-        return session.declare_publisher(key_expr, congestion_control=cc.DROP, express=True,
+        return session.declare_publisher(key_expr, congestion_control=cc.BLOCK if block else cc.DROP, express=True,
                                          priority=zenoh.Priority.REAL_TIME)
     if channel == "frame":
         return session.declare_publisher(key_expr, congestion_control=cc.DROP, priority=zenoh.Priority.DATA_LOW)

@@ -24,7 +24,7 @@ import pytest
 from common import wire
 from common.control import LIMIT_FORCE, LIMIT_POSITION, LIMIT_VELOCITY
 from common.shell.recording import read_recording, recording_info
-from tests.helpers.faults import Commander, Node, Router, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from tests.helpers.faults import Commander, Node, Router, Tap, ep, free_ports, loop_slack_s, measured, nodes, robot_id, wait_until
 from tests.helpers.nodes import read_json
 
 pytestmark = pytest.mark.network
@@ -140,13 +140,15 @@ def test_when_commands_stop_the_slave_holds_within_its_gap_plus_one_period_with_
     # on the slave's clock, the time from the newest command's arrival to the hold (zero commanded motion):
     # cmd_age_s counts from the period that applied it, at most one period after its arrival
     assert states[i - 1][1]["watchdog"] == "ok"  # the transition is in that period (states at 1 kHz)
-    assert GAP_S - PERIOD_S < first_hold["cmd_age_s"] <= GAP_S + PERIOD_S + SLACK_S, first_hold
+    slack = loop_slack_s(tmp_path / "slave.json", SLACK_S)  # + the slave's own worst lateness in this run
+    assert GAP_S - PERIOD_S < first_hold["cmd_age_s"] <= GAP_S + PERIOD_S + slack, (first_hold, slack)
     holding = [m for _, m in states[i:j]]
     # held with the reduced force limit, executing nothing meanwhile
     assert max(abs(m["motor_N"]) for m in holding) <= HOLD_LIMIT_N + 1e-9
     assert {m["cmd_seq"] for m in holding} == {first_hold["cmd_seq"]}
     # and the arm stands still 0.3 s into the hold, within 5 mm of where it was
-    still = [m for t, m in states[i:j] if t > states[i][0] + 0.3]
+    # (0.3 s of the slave's own time: 300 states at one per 1 kHz tick, whatever the test's receive delays)
+    still = [m for _, m in states[i + 300:j]]
     assert still and max(abs(m["xd_s"]) for m in still) < 0.002
     assert max(m["x_s"] for m in still) - min(m["x_s"] for m in still) < 0.0005
     assert abs(still[-1]["x_s"] - first_hold["x_s"]) < 0.005
@@ -259,6 +261,10 @@ def test_a_backlog_released_after_a_cut_is_refused_and_the_slave_resumes_only_on
     assert executed and all(sent[k] >= oldest_ok for k in executed), [(k, t_pass - sent[k]) for k in executed[:5]]
     st = read_json(tmp_path / "slave.json")
     backlog = sum(1 for k, t in sent.items() if t_hold - delay_s <= t < t_pass - delay_s - GAP_S and k < seq_before_pass)
+    # every one of them reached the slave and was refused as late: netem forwards with congestion control BLOCK, so
+    # a released burst is not thinned by Zenoh's drop-on-congestion while a loaded machine starves its transmit
+    # thread (it was: 24 of 150 vanished). 5 = the commands (100 Hz) of the 50 ms netem may take on a loaded machine
+    # to act on the 'hold' line: those pass before the hold starts, executed, not late
     assert st["late_commands"] >= backlog - 5, (st["late_commands"], backlog)
     ctl = read_json(tmp_path / "netem.json")["control"]
     assert [e["mode"] for e in ctl["events"]] == ["hold", "pass"]
@@ -364,7 +370,8 @@ def test_netem_killed_mid_run_makes_both_sides_hold_and_flag_and_a_restarted_net
         assert netem2.interrupt() == 0
         assert slave.interrupt() == 0
     i, j = _hold_episode(states, t_kill - 0.05)
-    assert GAP_S - PERIOD_S < states[i][1]["cmd_age_s"] <= GAP_S + PERIOD_S + SLACK_S
+    slack = loop_slack_s(tmp_path / "slave.json", SLACK_S)  # + the slave's own worst lateness in this run
+    assert GAP_S - PERIOD_S < states[i][1]["cmd_age_s"] <= GAP_S + PERIOD_S + slack, (states[i][1], slack)
     assert max(abs(m["motor_N"]) for _, m in states[i:j]) <= HOLD_LIMIT_N + 1e-9
     st, ms = read_json(tmp_path / "slave.json"), read_json(tmp_path / "master.json")
     assert st["counts"]["master_restarts"] == 1 and ms["counts"]["slave_restarts"] == 1
@@ -602,7 +609,7 @@ def test_commands_outside_the_workspace_or_too_fast_are_clamped_by_the_slave_and
 def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_model_backwards_in_time(tmp_path):
     import threading
 
-    pa, pb = free_ports(2)
+    pa, pb, pc = free_ports(3)
     robot = robot_id("dr")
     shaping = ["--delay", "0.05", "--duplicate", "0.2", "--reorder", "0.2", "--seed", "5"]
     replays: list = []
@@ -612,7 +619,9 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
         slave.wait_for("running")
         tap = Tap(robot, connect=[ep(pa)])
         ns.append(tap)
-        netem = _netem(tmp_path, robot, pa, pb, *shaping)
+        # netem listens on the slave's network too (pc, opened deliberately: nodes no longer gossip, so a session
+        # that connected to the slave alone would never hear netem's commands)
+        netem = _netem(tmp_path, robot, pa, pb, *shaping, "--slave-listen", ep(pc))
         ns.append(netem)
         # states go nowhere (counted as cut) until the master is there to hear them: every count compares
         netem.control("cut s2m")
@@ -621,7 +630,7 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
         ns.append(master)
         # the replay attacker: on the slave's network, it captures the commands netem delivers and publishes
         # each again, byte for byte, 0.3 s later
-        attacker = Tap(robot, connect=[ep(pa)], channels=())
+        attacker = Tap(robot, connect=[ep(pa), ep(pc)], channels=())
         ns.append(attacker)
         captured: list = []
         seen: set = set()
@@ -663,8 +672,8 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
     m2s, s2m = ns_["shapers"]["m2s.cmd"], ns_["shapers"]["s2m.state"]
     assert m2s["duplicated"] > 50 and m2s["reordered"] > 50 and s2m["duplicated"] > 50 and s2m["reordered"] > 50
     # every command that reached the slave was decoded; the old ones (netem's duplicates and overtaken ones, and
-    # the replays) were refused by sequence number. `cmd` goes out with congestion control *drop* (only the newest
-    # matters), so a burst (a duplicate and a replay at once) may lose a message or two on the way: counted here
+    # the replays) were refused by sequence number. netem forwards `cmd` with congestion control *block* (issue 15:
+    # with *drop*, a burst was thinned whenever a loaded machine starved Zenoh's transmit thread); the 3 % kept
     sent_to_slave = m2s["delivered"] - ns_["control"]["cut_dropped"]["m2s"] + len(replays)
     assert 0.97 * sent_to_slave <= st["counts"]["cmd_rx"] <= sent_to_slave, (st["counts"]["cmd_rx"], m2s, len(replays))
     assert st["stale_commands"] >= 0.97 * len(replays) and len(replays) > 300

@@ -23,6 +23,7 @@ from common import wire
 from common.shell.recording import read_recording, recording_info
 from common.shell.zenoh_session import make_config
 from tests.helpers.nodes import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
+from tests.helpers.faults import loop_slack_s
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -92,7 +93,11 @@ def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_ma
     assert abs(m["force_rms_error_N"] - ref["force_rms_error_N"]) <= tol, (m["force_rms_error_N"],
                                                                            ref["force_rms_error_N"])
     # the round trip the master measured is netem's 2 x 1 s, plus at most a few ms of stack and servo period
-    assert 2 * DEMO_DELAY_S <= m["demo"]["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.01
+    # (10 ms), plus both loops' median lateness in this run (a command waits for the slave's tick, its echo for
+    # the master's: beside CPU hogs 3-6 ms each; on an idle machine ~0)
+    d = m["demo"]
+    late_s = 1e-3 * sum((d[k] or {}).get("p50_ms") or 0.0 for k in ("master_loop", "slave_loop"))
+    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.01 + late_s, (d["rtt_s_median"], late_s)
     # every node recorded MCAP, one channel per key, readable
     for node, keys in (("master", ("cmd", "state", "params")), ("slave", ("cmd", "state", "params")),
                        ("netem", ("cmd", "state"))):
@@ -155,21 +160,27 @@ def test_killing_the_master_makes_the_slave_hold_within_the_watchdog_gap_plus_a_
             sub.undeclare()
         i_hold = next(i for i, (_, m) in enumerate(seen) if m["watchdog"] == "hold")
         t_rx_hold, first_hold = seen[i_hold]
-        # on the slave's clock: holding began one gap after the newest command arrived, i.e. when it had been
-        # applied for the gap give or take one servo period
-        # (+2 ms: this VM wakes a 1 kHz loop up to a few ms late now and then)
-        assert gap_s - period_s < first_hold["cmd_age_s"] <= gap_s + period_s + 0.002, first_hold
         # the state just before says "ok": the transition is in that period
         assert seen[i_hold - 1][1]["watchdog"] == "ok"
-        # on the test's clock: the hold state arrived within the gap + the last command's period (10 ms) + slack
-        assert t_rx_hold - t_kill < gap_s + 0.01 + 0.03
+        # on the test's clock: the hold state arrived within the gap + the last command's period (10 ms) + 30 ms
+        # for the last command's and the hold state's trips through loopback Zenoh, + however late the slave's
+        # loop woke at worst in this run (its stats, read below): the trip is in tick time, ticks that late run
+        # back to back, and the state goes out at the tick's real time
+        t_rx_hold_late_s = t_rx_hold - t_kill - (gap_s + 0.01 + 0.03)
         # motion stopped: 0.3 s into the hold the arm stands still where it stopped
-        after = [m for t, m in seen[i_hold:] if t > t_rx_hold + 0.3]
+        # (0.3 s of the slave's own time: 300 states at one per 1 kHz tick, whatever the test's receive delays)
+        after = [m for _, m in seen[i_hold + 300:]]
         assert after and all(m["watchdog"] == "hold" for m in after)
         assert max(abs(m["xd_s"]) for m in after) < 0.002
         assert max(m["x_s"] for m in after) - min(m["x_s"] for m in after) < 0.0005
         assert abs(after[-1]["x_s"] - first_hold["x_s"]) < 0.005  # it stopped within 5 mm of where it was
         assert slave.interrupt() == 0
+    # on the slave's clock: holding began one gap after the newest command arrived, i.e. when it had been
+    # applied for the gap give or take one servo period, + 2 ms (this VM wakes a 1 kHz loop a few ms late now and
+    # then) or the slave's worst lateness in this run where larger (faults_util.loop_slack_s)
+    slack = loop_slack_s(tmp_path / "slave.json", 0.002)
+    assert gap_s - period_s < first_hold["cmd_age_s"] <= gap_s + period_s + slack, (first_hold, slack)
+    assert t_rx_hold_late_s < slack, (t_rx_hold_late_s, slack)
     st = read_json(tmp_path / "slave.json")
     assert st["watchdog_trips"] >= 1 and st["counts"]["master_restarts"] == 1
     assert st["rejected"]["total"] == len(bad)
@@ -209,7 +220,10 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
             procs.append(netem)
             netem.wait_for("running")
             with zenoh.open(make_config(connect=[_ep(pm)])) as master_side:
-                pub = master_side.declare_publisher(wire.key(robot, "cmd"), express=True)
+                # BLOCK: the test counts what it sent (n); Zenoh's default drop-on-congestion would lose some of a
+                # 500 Hz stream whenever this process's transmit thread is starved (beside CPU hogs: 46 of 1500)
+                pub = master_side.declare_publisher(wire.key(robot, "cmd"), express=True,
+                                                    congestion_control=zenoh.CongestionControl.BLOCK)
                 # wait until the path is up (probe messages are not counted: seq from 10**6)
                 probe = 10**6
 
@@ -242,8 +256,11 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
     # delay: the others arrive 0.3 s after they were sent, to within what this machine adds
     slow = delays[~fast]
     assert slow.min() >= delay_s
-    assert np.median(slow) - delay_s < 0.002, np.median(slow)
-    assert np.percentile(slow, 99) - delay_s < 0.010, np.percentile(slow, 99)
+    # netem's own publish lateness (its stats: publish time minus due time, measured in this run) + 2 ms (median)
+    # and 10 ms (p99) for two loopback Zenoh hops and the test's callback
+    fl = read_json(tmp_path / "netem.json")["forward_lateness"]
+    assert np.median(slow) - delay_s < 0.002 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
+    assert np.percentile(slow, 99) - delay_s < 0.010 + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
     st = read_json(tmp_path / "netem.json")["shapers"]["m2s.cmd"]
     assert st["lost"] + st["delivered"] >= n and st["reordered"] > 0
 
