@@ -109,6 +109,8 @@ class Model:
     def __init__(self, terms: Iterable[Term | str]):
         ts: list[Term] = []
         for t in terms:
+            if not isinstance(t, (str, Term)):  # a number in a scenario's add_effects list raised AttributeError
+                raise ValueError(f"a term must be a spec string such as 'coulomb', got {t!r}")
             ts.append(parse_spec(t) if isinstance(t, str) else t)
         names = [t.name for t in ts]
         if len(set(names)) != len(names):

@@ -31,6 +31,9 @@ from common.terms import BASE_TERMS, Model
 
 HIDDEN_EFFECTS = ("coulomb", "hunt_crossley", "cubic_stiffness", "quadratic_damping")
 MAX_DURATION_S = 86400.0
+MIN_RATE_HZ = 0.1
+MAX_BUFFER_S = 600.0  # the longest contact-detector span (its buffers hold span / dt samples)
+HARDWARE_BACKENDS = ("mujoco", "simulated")  # common.app.build.BACKENDS' names (tests/core/test_hostile_core.py)
 MAX_SALS_WINDOW = 600_000
 _PHYSICS_SUBSTEP_S = 5e-4  # the sub-step of the master's virtual arm (master/virtual_model.py), the longer of the two
 
@@ -178,8 +181,8 @@ class Scenario:
 
         if not (self.duration_s > 0):
             bad("duration_s", f"must be > 0, got {self.duration_s}")
-        if not (0 < self.dt_s <= 0.01):
-            bad("dt_s", f"must be in (0, 0.01] s, got {self.dt_s}")
+        if not (1e-5 <= self.dt_s <= 0.01):  # 1e-300 s passed "> 0" and asked for 1e300 periods
+            bad("dt_s", f"must be in [1e-05, 0.01] s, got {self.dt_s}")
         if self.correction not in CORRECTIONS:
             bad("correction", f"must be {', '.join(CORRECTIONS[:-1])} or {CORRECTIONS[-1]}, got {self.correction!r}")
         if not (self.link.delay_s >= 0) or not math.isfinite(self.link.delay_s):
@@ -241,12 +244,25 @@ class Scenario:
     def _validate_hostile(self, bad) -> None:
         """Values each section's own check lets through and the run then trips on (issue 13, item 13)."""
         nyquist = 0.5 / self.dt_s
+        if not 0 <= self.seed < 2**32 - 1:  # numpy's generators take 0..2^32-1 (the shapers use seed + 1)
+            bad("seed", f"must be 0..{2**32 - 2}, got {self.seed}")
+        r = self.sensors.encoder_resolution_m
+        if not (r == 0 or 1e-12 <= r <= 1.0):  # 5e-324 m: x / resolution overflowed to infinity
+            bad("sensors.encoder_resolution_m", f"must be 0 (none) or 1e-12..1 m, got {r}")
+        for k in ("cmd_rate_hz", "state_rate_hz"):  # 5e-324 Hz passed "> 0" and divided by zero in the run
+            if not getattr(self.link, k) >= MIN_RATE_HZ:
+                bad(f"link.{k}", f"must be at least {MIN_RATE_HZ:g} Hz, got {getattr(self.link, k)}")
+        if self.hardware.backend not in HARDWARE_BACKENDS:
+            bad("hardware.backend", f"must be one of {', '.join(HARDWARE_BACKENDS)}, got {self.hardware.backend!r}")
         if self.duration_s > MAX_DURATION_S:
             bad("duration_s", f"must be at most {MAX_DURATION_S:g} s (a day: the lock-step simulator holds the whole "
                               f"run in memory), got {self.duration_s}")
         for key, v in (("servo.velocity_filter_hz", self.servo.velocity_filter_hz), ("sals.filter_hz", self.sals.filter_hz)):
             if not (0 < v < nyquist):
                 bad(key, f"must be in (0, {nyquist:g}) Hz, below the Nyquist frequency of dt_s = {self.dt_s:g} s, got {v}")
+        for k in ("history_s", "release_s", "settle_free_s", "confirm_s"):  # buffers of duration / dt samples
+            if not getattr(self.contact, k) <= MAX_BUFFER_S:
+                bad(f"contact.{k}", f"must be at most {MAX_BUFFER_S:g} s, got {getattr(self.contact, k)}")
         if not self.contact.tare_tau_s > 0:
             bad("contact.tare_tau_s", f"must be > 0 s, got {self.contact.tare_tau_s}")
         if not 1 <= self.sals.window <= MAX_SALS_WINDOW:

@@ -359,6 +359,14 @@ def test_item13_a_hostile_scenario_value_is_refused_naming_its_key(key, value):
     assert key.split(".")[-1] in str(e.value) and "\n" not in str(e.value)
 
 
+def test_item13_the_scenario_knows_every_hardware_back_end_the_builder_has():
+    assert set(scenario_mod.HARDWARE_BACKENDS) == set(build.BACKENDS)
+    with pytest.raises(ScenarioError, match="hardware.backend"):
+        scenario_mod.load("paper", {"hardware.backend": "nan"})
+    with pytest.raises(ScenarioError, match="cmd_rate_hz"):
+        scenario_mod.load("paper", {"link.cmd_rate_hz": 5e-324})
+
+
 def test_item13_the_cli_refuses_a_hostile_scenario_file_with_one_line(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text('extends = "paper"\n[sals]\nwindow = 1000000000000\n')

@@ -62,8 +62,6 @@ def _build():
     return con, op
 
 
-@pytest.mark.xfail(strict=False, reason="issue 13 item 8: a term spec over 64 characters once written out passes the "
-                   "console's check and the model encoder raises in the master's loop (h-hostile-core's part)")
 def test_hostile_console_requests_get_a_clean_answer_and_queue_only_what_the_loop_can_apply():
     con, op = _build()
     P, tok = con.port, con.guard.token

@@ -84,13 +84,15 @@ def _known(kind):
 
 
 KNOWN: dict[str, str] = {
-    # the findings of issue 13 that h-hostile-core's part fixes; found again by this fuzzer on this branch
-    "cmd": "issue 13 item 5: a valid cmd with a large seq makes the slave hold (it ignores the master's next ones)",
-    "state": "issue 13 items 3 and 5: a valid state with a large seq makes the master ignore the slave's next states; "
-             "contact_position_m far off gives a reflected force of 1e11 N",
-    "params": "issue 13 item 2: a schema-valid params message (unknown or repeated term) raises in the master's loop",
-    "model": "issue 13 item 1: a model with a known term whose parameter is nan/1e-300 (coulomb(v_s=nan)) passes the "
-             "term parser and the slave exits in SALS",
+    # h-hostile-core fixed the single extreme numbers of issue 13 item 5 (one seq of 2^63-1 is refused: a bounded
+    # step from the last accepted value, common/semantic.py) and items 1-3; what this fuzzer still finds is a
+    # *flood* from a peer that may publish on the key: seqs stepping up by the allowed bound, message after message,
+    # ratchet the receiver's sequence past the legitimate sender's. Only the sender's identity stops that (mTLS + ACL,
+    # docs/security.md, or pinning the publisher): open
+    "cmd": "a flood of valid cmds whose seqs step up by the allowed bound ratchets the slave's sequence past the "
+           "master's: the slave holds (needs the sender's identity)",
+    "state": "a flood of valid states whose seqs step up by the allowed bound ratchets the master's state sequence "
+             "past the slave's: the master ignores the slave (needs the sender's identity)",
 }
 
 

@@ -118,8 +118,8 @@ def _run_briefly(sc) -> None:
             raise AssertionError(f"non-finite {name} in the run")
 
 
-@pytest.mark.xfail(strict=False, reason="issue 13 item 13: hostile scenario values give tracebacks or crash mid-run "
-                                        "(h-hostile-core's part); remove when it lands")
+@pytest.mark.xfail(strict=False, reason="issue 13 item 13: every value this fuzzer found so far is refused by "
+                                        "Scenario.validate (h-hostile-core); hypothesis may still draw one more")
 def test_a_hostile_scenario_file_is_refused_in_one_line_or_runs(tmp_path):
     findings: list[str] = []
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
