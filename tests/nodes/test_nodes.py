@@ -177,7 +177,7 @@ def test_killing_the_master_makes_the_slave_hold_within_the_watchdog_gap_plus_a_
         assert slave.interrupt() == 0
     # on the slave's clock: holding began one gap after the newest command arrived, i.e. when it had been
     # applied for the gap give or take one servo period, + 2 ms (this VM wakes a 1 kHz loop a few ms late now and
-    # then) or the slave's worst lateness in this run where larger (faults_util.loop_slack_s)
+    # then) or the slave's worst lateness in this run where larger (tests.helpers.faults.loop_slack_s)
     slack = loop_slack_s(tmp_path / "slave.json", 0.002)
     assert gap_s - period_s < first_hold["cmd_age_s"] <= gap_s + period_s + slack, (first_hold, slack)
     assert t_rx_hold_late_s < slack, (t_rx_hold_late_s, slack)
