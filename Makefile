@@ -50,7 +50,7 @@ chromium:
 image: $(STAMP)
 	$(BIN)/python docker/build_image.py
 
-# tests/test_compose.py runs the three containers with Debian's Docker engine and docker-compose (it starts dockerd
+# tests/nodes/test_compose.py runs the three containers with Debian's Docker engine and docker-compose (it starts dockerd
 # itself when none runs, and stops it) and makes the offline base with debootstrap: installed here when missing
 # and we are root with apt-get; otherwise, or if that fails, those tests skip and say why
 docker-engine:

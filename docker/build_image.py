@@ -3,7 +3,7 @@
 
     python3 docker/build_image.py [--tag teleop-vpm:latest] [--base python:3.11-slim] [--no-wheelhouse]
 
-(``make image`` runs this with the project's venv; ``tests/test_compose.py``
+(``make image`` runs this with the project's venv; ``tests/nodes/test_compose.py``
 runs the same.) Steps:
 
 1. **Wheelhouse** (``wheelhouse/``): ``pip wheel -w wheelhouse . setuptools wheel``

@@ -121,12 +121,18 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     link = master.link
     t = 0.0
     vw = console = diag = None
+    # every resource goes on one stack, closed in reverse whatever happens: the recording last; the console and
+    # the vision worker after the session (their subscriptions, entered later, are undeclared first)
+    stack = contextlib.ExitStack()
+    if rec is not None:
+        stack.enter_context(rec)
     if opts.vision:
         vw = VisionWorker(vm, mode=opts.vision_worker, recorder=rec, topic=f"teleop/{robot}/overlay",
                           record_every=opts.camera_record_every, quality=opts.camera_quality,
                           want_jpeg=opts.console_port is not None, clock=clock, horizon_s=opts.max_round_trip_s,
                           log=lambda line: rt.log(f"master {robot}: {line}"), frame_shape=opts.frame_shape,
                           target=opts.camera_target)
+        stack.enter_context(vw)
     vision_hold = vw is not None and opts.wait_for_vision_s is not None and opts.wait_for_vision_s > 0
     scripted_start_s = operator.p.start_s
     if vision_hold:
@@ -141,29 +147,22 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
                 console = Console(port, bind=opts.console_bind, master=master, operator=operator, loop=loop,
                                   vision=vw, log=rt.log, diag_window_s=opts.diagnose_window_s,
                                   loop_summary=loop.summary, info=info, allow_hosts=opts.console_allow_hosts)
+                stack.enter_context(console)
                 break
             except ValueError as e:  # a bind or allow-list the guard refuses (master.console_guard)
                 print(f"teleop master: error: {e}", file=sys.stderr)
-                if rec is not None:
-                    rec.close()
-                if vw is not None:
-                    vw.close()
+                stack.close()
                 return 2
             except OSError as e:
                 if port != 0 and e.errno == errno.EADDRINUSE:
                     rt.log(f"master {robot}: console: port {port} is taken; serving on a free port instead")
                     continue
                 print(f"teleop master: error: --console {opts.console_bind}:{port}: {e}", file=sys.stderr)
-                if rec is not None:
-                    rec.close()
-                if vw is not None:
-                    vw.close()
+                stack.close()
                 return 2
         if vw is not None:
             vw.on_result = console.on_frame
-    with contextlib.ExitStack() as stack:
-        # closed in reverse: the diagnosis, the console and the vision worker first, then the subscriptions and
-        # the token, and the session last
+    with stack:
         session = stack.enter_context(zenoh.open(conf))
         token = session.liveliness().declare_token(wire.alive_key(robot, "master"))
         stack.callback(token.undeclare)
@@ -174,10 +173,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         slaves = stack.enter_context(LivelinessWatch(session, wire.alive_key(robot, "slave"), clock=clock))
         stack.callback(lambda: [rt.log(f"master {robot}: {line}") for line in rejects.flush()])
         if vw is not None:
-            stack.enter_context(vw)
             vw.start()
         if console is not None:
-            stack.enter_context(console)
             console.liveliness = slaves
             console.start()
             rt.log(f"master {robot}: console on {console.url}")

@@ -127,6 +127,8 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
     faults = LinkFaults()  # run-time faults (--control)
     ctl_q = _start_control(opts.control_path, wake) if opts.control_path else None
     with contextlib.ExitStack() as stack:
+        if rec is not None:
+            stack.enter_context(rec)  # closed last, whatever happens
         sm = stack.enter_context(zenoh.open(conf_m))
         ss = stack.enter_context(zenoh.open(conf_s))
         other = {"m2s": ss, "s2m": sm}
@@ -251,7 +253,7 @@ def serve(link: Link, conf_m: zenoh.Config, conf_s: zenoh.Config, opts: NetemOpt
         rec.close()
         rt.save_or_log("netem", Path(opts.record_dir) / "netem_stats.json", lambda path: rt.write_json(path, summary))
     if opts.stats_path is not None:
-        rt.write_json(Path(opts.stats_path), summary)
+        rt.save_or_log("netem", Path(opts.stats_path), lambda path: rt.write_json(path, summary))
     fl = summary["forward_lateness"]
     rt.log(f"netem {robot}: stopped at t={now:.1f} s ({summary['stopped_by']}); forwarded {counts['forwarded']}, "
            f"held at exit {sum(s['held'] for s in stats.values())}; forwarding lateness p50 {fl['p50_ms']} ms "

@@ -159,6 +159,7 @@ class SlaveOptions:
     spin_s: float = 0.00025
     catch_up: bool = False           # a back-end in tick time (simulated) has late periods caught up, not skipped
     frames_hz: float = 0.0           # camera frames from the simulator view (0: off)
+    camera_quality: int = 80         # JPEG quality of those frames (the scenario's camera.quality)
     make_camera: object = None       # picklable () -> camera, built in the camera child; None: the built-in one
     record_dir: Path | None = None   # with ``rec``: the npz and stats go here at exit
     record_chunk_s: float = 60.0
@@ -194,7 +195,9 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
     rc = 0
     with contextlib.ExitStack() as stack:
         # closed in reverse: the hardware first (motor off, whatever happened), then the camera, the
-        # subscriptions and the token, and the session last
+        # subscriptions and the token, the session, and the recording last
+        if rec is not None:
+            stack.enter_context(rec)
         session = stack.enter_context(zenoh.open(conf))
         token = session.liveliness().declare_token(wire.alive_key(robot, "slave"))
         stack.callback(token.undeclare)
@@ -209,10 +212,10 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
             frames = stack.enter_context(_Camera(opts.frames_hz, opts.seed, str(Path(opts.record_dir) /
                                                                               "slave_camera.mcap")
                                                  if rec is not None else None, wire.key(robot, "frame"),
-                                                 make_camera=opts.make_camera))
+                                                 quality=opts.camera_quality, make_camera=opts.make_camera))
             frames.publish_with(publisher(session, wire.key(robot, "frame"), channel="frame"))
+        stack.callback(hw.close)  # also when configure() itself fails
         hw.configure()
-        stack.callback(hw.close)
         stack.callback(hw.deactivate)  # motor off first, whatever happened
         hw.activate()
         rt.log(f"slave {robot}: running, scenario {opts.scenario}, state {opts.state_rate_hz:g} Hz, watchdog "

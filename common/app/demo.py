@@ -67,7 +67,11 @@ def add_arguments(p) -> None:
                    help="serve the operator console on http://127.0.0.1:PORT/ (default 8765, or a free port if it is "
                         "taken; 0: a free port)")
     p.add_argument("--console-bind", metavar="ADDR", default=None,
-                   help="address the console listens on (default 127.0.0.1 only; there is no authentication)")
+                   help="address the console listens on (default 127.0.0.1 only; beyond loopback the console asks "
+                        "for the token in the URL the master prints, and --console-allow-host names the Host)")
+    p.add_argument("--console-allow-host", action="append", default=[], metavar="NAME[:PORT]",
+                   help="passed to the master (teleop master --console-allow-host): a Host name the console may be "
+                        "reached by; repeatable")
     p.add_argument("--no-console", action="store_true", help="no operator console")
     p.add_argument("--realtime", action="store_true", help="slave, netem and master run their loops with --realtime "
                    "(SCHED_FIFO, locked memory; needs root or CAP_SYS_NICE, else each says so and runs normally)")
@@ -104,7 +108,8 @@ def console_port(want: int, bind: str = "127.0.0.1") -> int:
 def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, robot: str = "r1",
                 correction: str | None = None, seed: int | None = None, ports: tuple[int, int] | None = None,
                 netem_set: list[str] = (), state_rate: float | None = None, progress=None, frames_hz: float = 0.0,
-                console: int | None = None, console_bind: str | None = None, on_master_up=None,
+                console: int | None = None, console_bind: str | None = None, console_allow_host=(),
+                on_master_up=None,
                 slave_args: list[str] = (), realtime: bool = False) -> dict:
     """Run slave, netem and master until the master ends; returns {role: returncode}.
 
@@ -149,6 +154,8 @@ def start_nodes(*, out: Path, delay_s: float, duration_s: float, scenario: str, 
             margs += ["--no-vision"]
         if console is not None:
             margs += ["--console", str(console)] + (["--console-bind", console_bind] if console_bind else [])
+            for h in console_allow_host:
+                margs += ["--console-allow-host", h]
         nodes["master"] = Node("master", margs + list(slave_args), logs / "master.log")  # the site's back-end too
         m = nodes["master"]
         if on_master_up is not None:
@@ -383,6 +390,7 @@ def run(args) -> int:
                             robot=args.robot, correction=args.correction, seed=args.seed, ports=ports,
                             netem_set=args.netem, state_rate=args.state_rate, progress=progress,
                             frames_hz=max(0.0, args.frames), console=cport, console_bind=args.console_bind,
+                            console_allow_host=args.console_allow_host,
                             on_master_up=master_up, slave_args=build.hardware_args(args),
                             realtime=args.realtime)
     except RuntimeError as e:

@@ -192,7 +192,7 @@ def slave_run(args) -> int:
         robot=robot, scenario=sc.name, seed=sc.seed, dt_s=sc.dt_s, state_rate_hz=sc.link.state_rate_hz,
         watchdog_s=sc.slave.watchdog_s, sals_window=sc.sals.window, duration_s=args.duration,
         status_every_s=args.status_every, spin_s=max(0.0, args.spin_us) * 1e-6, catch_up=backend.catch_up,
-        frames_hz=args.frames, make_camera=build.camera_factory(sc, args.frames) if args.frames > 0 else None,
+        frames_hz=args.frames, camera_quality=sc.camera.quality, make_camera=build.camera_factory(sc, args.frames) if args.frames > 0 else None,
         record_dir=record_dir, record_chunk_s=args.record_chunk_s,
         stats_path=_stats_path(args), realtime=realtime_policy(args, sc.realtime))
     return slave_node.serve(backend.hw, slave, conf, opts, rec=rec, view=backend.view)

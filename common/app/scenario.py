@@ -91,7 +91,7 @@ class ModelChange:
 @dataclass
 class CameraParams:
     enabled: bool = False
-    fps: float = 10.0          # the sim's default; the slave node defaults to 30 fps
+    fps: float = 10.0          # frames per second in teleop sim (the slave node's rate is its --frames HZ)
     quality: int = 80          # JPEG quality
     record_every: int = 5      # keep every n-th overlaid frame in the run's recording
     width: int = 0             # frame size (px); 0: the back-end's default (simulated 640x480, mujoco 320x240)

@@ -24,7 +24,7 @@ Imperative shell. Three things live here (the flags that feed :func:`make_config
   ``budget_s`` (0.4 ms) of the caller's time and leaves the rest for the next
   one, so a flood of messages (valid or not) spreads over several periods
   instead of stalling one: a 1 kHz loop keeps its period.
-* :class:`Liveliness`: watches liveliness tokens and reports appear/disappear
+* :class:`LivelinessWatch`: watches liveliness tokens and reports appear/disappear
   events through an inbox in the same way.
 """
 

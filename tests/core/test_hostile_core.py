@@ -3,7 +3,7 @@
 Each test names the finding of issue 13 it covers (docs/reliability.md has the
 table). Messages here pass :func:`common.wire.decode` — they are well formed —
 and carry hostile content; the node-level versions over real Zenoh are in
-``tests/test_hostile.py``.
+``tests/nodes/test_hostile.py``.
 """
 
 from __future__ import annotations

@@ -257,7 +257,7 @@ RUN_DELAY_S = 1.0
 RUN_DURATION_S = 25.0
 IMAGE = "teleop-vpm:latest"  # what make image tags and the compose files run
 # The demo's own tolerance against the deterministic `teleop sim` (FORCE_RMS_TOLERANCE_* in the demo's test,
-# tests/test_nodes.py): a networked run lands within 0.15 N of the simulation's force RMS error (or 50 % of it).
+# tests/nodes/test_nodes.py): a networked run lands within 0.15 N of the simulation's force RMS error (or 50 % of it).
 # A container run and a `teleop demo` run are two such samples, so each is within that of the simulation and
 # they are within twice it of each other.
 FORCE_RMS_TOLERANCE_N = 0.15

@@ -1,6 +1,6 @@
 """Property-based fuzz with VALID-but-hostile messages on every key, against real nodes over Zenoh (issue 13).
 
-``tests/test_fuzz.py`` sends malformed messages, all refused by the decoder.
+``tests/nodes/test_fuzz.py`` sends malformed messages, all refused by the decoder.
 These pass it: every field at its extremes (``hostile_wire``: 0, the bounds,
 ±1e300, ±1e-300, 2^63-1, long strings, unknown and ill-parametrised term
 names), mixed with plausible values. Per key, one run: a slave (listening on

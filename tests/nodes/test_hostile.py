@@ -6,7 +6,7 @@ real ``teleop`` processes. After the hostile messages every node must still
 run, the force sent to the operator's device must stay within its limit, and
 the next legitimate message must still be accepted. Measured figures are
 printed as ``MEASURED {...}`` lines (``pytest -s``) and collected in
-docs/reliability.md. The plain-core versions are in tests/test_hostile_core.py.
+docs/reliability.md. The plain-core versions are in tests/core/test_hostile_core.py.
 """
 
 from __future__ import annotations
