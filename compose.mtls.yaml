@@ -21,7 +21,7 @@ services:
     volumes:
       - "${TELEOP_OUT:-./runs/compose-mtls}:/out"
       - "${TELEOP_CERTS:-./runs/compose-mtls/certs}:/certs:ro"
-    command: ["slave", "--robot", "${TELEOP_ROBOT:-r1}", "--scenario", "${TELEOP_SCENARIO:-paper}", "--zenoh-config", "/certs/slave.json5", "--frames", "${TELEOP_FRAMES:-10}", "--status-every", "1", "--record", "/out/recording"]
+    command: ["slave", "--robot", "${TELEOP_ROBOT:-r1}", "--scenario", "${TELEOP_SCENARIO:-paper}", "--zenoh-config", "/certs/slave-netem.json5", "--frames", "${TELEOP_FRAMES:-10}", "--status-every", "1", "--record", "/out/recording"]
     healthcheck:
       test: ["CMD-SHELL", "grep -qE ':1D17 0+:0000 0A' /proc/net/tcp /proc/net/tcp6"]  # listening on 7447
       interval: 1s
@@ -55,4 +55,4 @@ services:
     volumes:
       - "${TELEOP_OUT:-./runs/compose-mtls}:/out"
       - "${TELEOP_CERTS:-./runs/compose-mtls/certs}:/certs:ro"
-    command: ["master", "--robot", "${TELEOP_ROBOT:-r1}", "--scenario", "${TELEOP_SCENARIO:-paper}", "--zenoh-config", "/certs/master.json5", "--connect", "tls/netem:7448", "--duration", "${TELEOP_DURATION:-60}", "--wait-for-vision", "${TELEOP_VISION_WAIT:-16}", "--status-every", "1", "--record", "/out/recording"]
+    command: ["master", "--robot", "${TELEOP_ROBOT:-r1}", "--scenario", "${TELEOP_SCENARIO:-paper}", "--zenoh-config", "/certs/master-netem.json5", "--connect", "tls/netem:7448", "--duration", "${TELEOP_DURATION:-60}", "--wait-for-vision", "${TELEOP_VISION_WAIT:-16}", "--status-every", "1", "--record", "/out/recording"]

@@ -124,6 +124,8 @@ class ArmEnvironmentPhysics:
                 c = abs(self._split(self.theta, xe, v + 1e-5)[1] - f0) / 1e-5
                 k_max, c_max = max(k_max, k), max(c_max, c)
         h = min(1.0, 0.3 / max(1e-9, (k_max / m) ** 0.5), 0.5 * m / max(c_max, 1e-9))
+        if not h > 0.0:  # a law so stiff (or non-finite) over the working range that no step is small enough
+            return MAX_SUBSTEPS_PER_S
         return min(1.0 / h, MAX_SUBSTEPS_PER_S)
 
     def env_force(self, x_b: float, v_b: float) -> float:

@@ -252,8 +252,13 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     if msg is None:
                         continue
                     counts["model_rx"] += 1
-                    if int(msg["model_id"]) > slave.model_id:
-                        model_gate.offer(t_rx, msg)  # applied below, at most once a second
+                    model = slave.screen_model(t_rx, msg)  # the id guard and the terms, on every arrival
+                    if model is not None:
+                        # applied below, at most once a second (slave.model_gate)
+                        model_gate.offer(t_rx, {"model_id": int(msg["model_id"]), "model": model})
+                    elif slave.model_error.startswith(f"model {int(msg['model_id'])} refused"):  # at most 1/s
+                        counts["model_refused"] += 1  # a term this slave does not know: current model kept
+                        rt.log(f"slave {robot}: {slave.model_error}")
                 if rec is not None:
                     rec.write(key, t_rx, msg)
                 for why in slave.drain_refusals():  # decoded but implausible (common/semantic.py)
@@ -261,18 +266,10 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     if line:
                         rt.log(f"{who}: {line}")
             model_msg = model_gate.take(t)
-            if model_msg is not None:
-                before = slave.model_id
-                if slave.on_model(t, model_msg):
-                    model_gate.applied(t)
-                    rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
-                elif int(model_msg["model_id"]) > before and getattr(slave, "model_error", ""):
-                    counts["model_refused"] += 1  # a term this slave does not know: current model kept
-                    rt.log(f"slave {robot}: {slave.model_error}")
-                for why in slave.drain_refusals():  # decoded but implausible (common/semantic.py)
-                    line = rejects.record(k_model, why, t)
-                    if line:
-                        rt.log(f"{who}: {line}")
+            if model_msg is not None and model_msg["model_id"] > slave.model_id:
+                slave.set_model(model_msg["model"], model_msg["model_id"])
+                model_gate.applied(t)
+                rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
             # ---- one servo period ----
             reading = hw.read(t)
             motor = slave.step(t, reading)

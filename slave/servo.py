@@ -152,18 +152,22 @@ class SlaveController:
             self.sals = SlidingLeastSquares(model.n_params, sp.window, cond_limit=sp.cond_limit)
         self._params_dirty = True
 
-    def on_model(self, t_s: float, msg: dict) -> bool:
-        """A decoded ``model`` message: switch terms, or keep the current model and say why."""
+    def screen_model(self, t_s: float, msg: dict) -> Model | None:
+        """Check a decoded ``model`` message when it arrives: the new ``Model`` to apply, or None (not newer than
+        the current one, a model_id jump, or a term this slave cannot build: refused, counted, said why).
+
+        The node screens every arrival, so the id guard sees the whole stream (a legitimate burst of changes
+        steps by one each), and only screened models wait in its rate gate (``slave.model_gate``)."""
         mid = int(msg["model_id"])
         if self._model_renumber and mid != self.model_id:
             self._model_renumber = False
             self._model_guard.reset()
         elif mid <= self.model_id:
-            return False
+            return None
         why = self._model_guard.check(t_s, mid)
         if why is not None:
             self._refuse(why)
-            return False
+            return None
         self._model_guard.accept(t_s, mid)
         try:
             model = Model(list(msg["terms"]))
@@ -171,9 +175,17 @@ class SlaveController:
             self.model_error = f"model {mid} refused: {e}"[:200]
             self._refuse(semantic.Refusal(semantic.BAD_TERM, self.model_error))  # counted by the node, by fault
             self._params_dirty = True
-            return False
+            return None
         self.model_error = ""
-        self.set_model(model, mid)
+        return model
+
+    def on_model(self, t_s: float, msg: dict) -> bool:
+        """A decoded ``model`` message, screened and applied at once (the lock-step loop): switch terms, or keep
+        the current model and say why."""
+        model = self.screen_model(t_s, msg)
+        if model is None:
+            return False
+        self.set_model(model, int(msg["model_id"]))
         return True
 
     def reset_commands(self) -> None:
