@@ -165,8 +165,11 @@ def test_a_2_mib_frame_of_nested_empty_arrays_does_not_stall_the_master_loop_wit
     measured("nested-frame", decode_ms=round(decode_ms, 2), master_loop=loop, bare_loop=b, vision=v)
     assert v["frames_rx"] == 3 and v["wire_rejected"] == 3, v
     assert decode_ms < 20.0  # refused after MAX_CONTAINERS arrays (it was 1.4 s for two million)
-    # the loop's worst lateness: the machine's (the bare loop beside it) plus 20 ms; it was 1.36 s
-    assert loop["max_ms"] <= b["max_ms"] + 20.0, (loop, b)
+    # the loop's worst lateness: the machine's (the bare loop beside it) plus 100 ms; it was 1.36 s. A single
+    # worst wake-up is one sample: on this shared VM one loop of two side by side stalls ~20-30 ms more than the
+    # other now and then (measured 29 ms against a bare loop's 7 ms with nothing hostile in flight), so 20 ms
+    # was a coin toss; 100 ms still tells the fixed node from the one that stalled for 1.36 s
+    assert loop["max_ms"] <= b["max_ms"] + 100.0, (loop, b)
 
 
 FLOOD_S = float(__import__("os").environ.get("TELEOP_FLOOD_S", "8"))

@@ -193,10 +193,10 @@ def test_mtls_compose_runs_every_node_on_its_own_certificate_and_the_tls_endpoin
     slave = p.parse_args(svcs["slave"]["command"])
     netem = p.parse_args(svcs["netem"]["command"])
     master = p.parse_args(svcs["master"]["command"])
-    assert slave.zenoh_config == "/certs/slave.json5" and not slave.listen and not slave.connect
+    assert slave.zenoh_config == "/certs/slave-netem.json5" and not slave.listen and not slave.connect
     assert (netem.slave_zenoh_config, netem.master_zenoh_config) == ("/certs/netem-slave.json5",
                                                                      "/certs/netem-master.json5")
-    assert master.zenoh_config == "/certs/master.json5" and master.connect == ["tls/netem:7448"]
+    assert master.zenoh_config == "/certs/master-netem.json5" and master.connect == ["tls/netem:7448"]
     for svc in svcs.values():
         assert any(v.endswith(":/certs:ro") for v in svc["volumes"])  # mounted read-only
 
