@@ -18,6 +18,7 @@ physics to exactly that instant and a real driver can timestamp its samples.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import Callable, Protocol, runtime_checkable
 
@@ -115,3 +116,41 @@ class LifecycleMixin:
         raise TypeError("hardware has one owner and cannot be copied")
 
     __deepcopy__ = lambda self, memo: self.__copy__()  # noqa: E731
+
+
+class DriveWatchdogMixin(LifecycleMixin):
+    """The drive a back-end simulates: the last motor command holds until ``arm.drive_timeout_s`` after it was
+    written; past that the torque goes off and a viscous brake engages (:meth:`_brake_force`). Shared by every
+    simulated back-end, so they all trip, count and release the brake the same way; a real driver's drive does this
+    in its own firmware."""
+
+    def _init_drive(self, arm) -> None:
+        self._arm = arm
+        self._motor = 0.0
+        self._t_write: float | None = None  # when the servo last wrote a motor command
+        self.braked = False                  # the drive's watchdog tripped: torque off, brake on
+        self.drive_trips = 0
+
+    def _trip(self) -> None:
+        if not self.braked:
+            self.braked = True
+            self.drive_trips += 1
+
+    def _brake_force(self, v_m_s: float) -> float:
+        """The brake's force at velocity ``v_m_s``: viscous (``brake_Ns_m``), limited to ``brake_force_N``."""
+        a = self._arm
+        fb = -a.brake_Ns_m * v_m_s
+        return a.brake_force_N if fb > a.brake_force_N else (-a.brake_force_N if fb < -a.brake_force_N else fb)
+
+    def write(self, t_s: float, motor_N: float) -> None:
+        self._require_active()
+        if not math.isfinite(motor_N):
+            raise ValueError(f"motor force must be finite, got {motor_N}")
+        self._motor = motor_N
+        self._t_write = t_s
+        self.braked = False
+
+    def deactivate(self) -> None:
+        self._motor = 0.0
+        self._t_write = None
+        super().deactivate()

@@ -36,7 +36,7 @@ import numpy as np
 
 from common.physics import ArmParams
 
-from .hal import CameraFrame, Lifecycle, LifecycleMixin, SensorReading
+from .hal import CameraFrame, DriveWatchdogMixin, Lifecycle, SensorReading
 from .simulated import SensorParams
 
 MAPPING_KEYS = ("arm_joint", "actuator", "force_sensor", "tool_geom", "block_body", "block_joint", "block_geom",
@@ -134,7 +134,7 @@ class _PhysicsView:
         return self.x_b - self.rest_position_m
 
 
-class MujocoHardware(LifecycleMixin):
+class MujocoHardware(DriveWatchdogMixin):
     """Arm + motor + sensors + environment in MuJoCo, advanced to the time asked."""
 
     def __init__(self, arm: ArmParams, sensors: SensorParams, scene: str | Path | None = None,
@@ -192,7 +192,6 @@ class MujocoHardware(LifecycleMixin):
                                 - _half_extent_along(m, self.data, self._block_geom, self.axis))
         self.h_s = float(m.opt.timestep)
         self.sensors = sensors
-        self._arm = arm
         self.arm_design = ArmParams(mass_kg=float(m.body_subtreemass[m.jnt_bodyid[ja]] + m.dof_armature[self._va]),
                                     damping_Ns_m=float(m.dof_damping[self._va]), load_N=arm.load_N,
                                     force_limit_N=arm.force_limit_N, drive_timeout_s=arm.drive_timeout_s,
@@ -206,10 +205,7 @@ class MujocoHardware(LifecycleMixin):
         self._noise_i = 0
         self._t: float | None = None
         self._steps = 0          # engine steps since the first read
-        self._motor = 0.0
-        self._t_write: float | None = None
-        self.braked = False
-        self.drive_trips = 0
+        self._init_drive(arm)
         self.camera = camera
         self.state = Lifecycle.UNCONFIGURED
 
@@ -265,27 +261,11 @@ class MujocoHardware(LifecycleMixin):
             self._step(target - self._steps)
             return
         self._step(off - self._steps)
-        if not self.braked:
-            self.braked = True
-            self.drive_trips += 1
+        self._trip()
         d, va = self.data, self._va
         while self._steps < target:
-            fb = -a.brake_Ns_m * float(d.qvel[va])
-            self._set_motor(a.brake_force_N if fb > a.brake_force_N else (-a.brake_force_N if fb < -a.brake_force_N else fb))
+            self._set_motor(self._brake_force(float(d.qvel[va])))
             self._step(1)
-
-    def write(self, t_s: float, motor_N: float) -> None:
-        self._require_active()
-        if not math.isfinite(motor_N):
-            raise ValueError(f"motor force must be finite, got {motor_N}")
-        self._motor = motor_N
-        self._t_write = t_s
-        self.braked = False
-
-    def deactivate(self) -> None:
-        self._motor = 0.0
-        self._t_write = None
-        super().deactivate()
 
     def capture(self, t_s: float) -> CameraFrame | None:
         if self.camera is None:

@@ -15,7 +15,7 @@ import numpy as np
 from common.physics import ArmEnvironmentPhysics, ArmParams
 from common.terms import Model
 
-from .hal import CameraFrame, LifecycleMixin, Lifecycle, SensorReading
+from .hal import CameraFrame, DriveWatchdogMixin, Lifecycle, SensorReading
 
 
 @dataclass
@@ -34,7 +34,7 @@ class SensorParams:
             raise ValueError(f"{where}: force_range_N must be > 0 and outlier_rate in [0, 1]")
 
 
-class SimulatedHardware(LifecycleMixin):
+class SimulatedHardware(DriveWatchdogMixin):
     """Arm + motor + sensors + environment in simulation, advanced to the time asked."""
 
     def __init__(self, arm: ArmParams, sensors: SensorParams, env_model: Model, env_theta, rest_position_m: float,
@@ -47,11 +47,7 @@ class SimulatedHardware(LifecycleMixin):
         self._noise = self._rng.standard_normal(4096).tolist()
         self._noise_i = 0
         self._t: float | None = None
-        self._motor = 0.0
-        self._arm = arm
-        self._t_write: float | None = None  # when the servo last wrote a motor command
-        self.braked = False                  # the drive's watchdog tripped: torque off, brake on
-        self.drive_trips = 0
+        self._init_drive(arm)
         self.camera = camera
         self.state = Lifecycle.UNCONFIGURED
 
@@ -102,29 +98,12 @@ class SimulatedHardware(LifecycleMixin):
         if t_off > t0:
             self.physics.advance(t_off - t0, self._motor)
             t0 = t_off
-        if not self.braked:
-            self.braked = True
-            self.drive_trips += 1
+        self._trip()
         p = self.physics
         while t0 < t_s - 1e-12:
             h = min(1e-3, t_s - t0)
-            fb = -a.brake_Ns_m * p.v_a
-            fb = a.brake_force_N if fb > a.brake_force_N else (-a.brake_force_N if fb < -a.brake_force_N else fb)
-            p.advance(h, fb)
+            p.advance(h, self._brake_force(p.v_a))
             t0 += h
-
-    def write(self, t_s: float, motor_N: float) -> None:
-        self._require_active()
-        if not math.isfinite(motor_N):
-            raise ValueError(f"motor force must be finite, got {motor_N}")
-        self._motor = motor_N
-        self._t_write = t_s
-        self.braked = False
-
-    def deactivate(self) -> None:
-        self._motor = 0.0
-        self._t_write = None
-        super().deactivate()
 
     def capture(self, t_s: float) -> CameraFrame | None:
         if self.camera is None:
