@@ -17,8 +17,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
+
+# One BLAS thread unless the user says otherwise (set before numpy is first imported). The project's linear
+# algebra is tall and narrow (n×q with q ≲ 20: the diagnosis's Gram sums, the nodes' small models), memory-bound,
+# where OpenBLAS's threads only spin: on the 2-core machine they made `teleop diagnose` of a 10 min record cost
+# 4.4 CPU s instead of 1.7 s (docs/performance.md, issue 12), the same numbers either way.
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
 
 # subcommand -> "module" exposing add_arguments(parser) and run(args) -> int, or "module:NAME" exposing
 # NAME_arguments(parser) and NAME_run(args) -> int
