@@ -46,6 +46,7 @@ class Engine:
         self.xc_ep = np.array([e.contact_position_m for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
         self._ctx = None
+        self._sub_arrays = None
         self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
 
     # -- states -------------------------------------------------------------
@@ -57,13 +58,18 @@ class Engine:
         sel = slice(None) if where is None else where
         if isinstance(dl, np.ndarray):
             dl = dl[self.ep_of[sel]] if len(dl) else 0.0
-        if d == 0.0:
-            return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
+        if where is self.sub:   # the searches' subset: its arrays taken once
+            if self._sub_arrays is None:
+                self._sub_arrays = (self.xe[self.sub], self.xd[self.sub], self.xdd[self.sub], self.t[self.sub])
+            xe_s, xd_s, xdd_s, t_s = self._sub_arrays
+            if d == 0.0:   # copies, as the indexing below makes: callers may write into them
+                return xe_s + dl, xd_s.copy(), xdd_s.copy()
+        else:
+            if d == 0.0:
+                return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
+            t_s = self.t[sel]
         p = self.p
-        tt = self.t[sel] - d
-        xs = np.interp(tt, p.t, p.x)
-        xds = np.interp(tt, p.t, p.xd)
-        xdds = np.interp(tt, p.t, p.xdd)
+        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd))
         ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
             # the force step came d late: the contact was where the tool was d earlier. The step's own position
@@ -191,6 +197,32 @@ class Engine:
         s = np.bincount(self.phase_code, weights=res * res, minlength=len(PHASES))
         return {name: float(math.sqrt(s[code] / self.phase_count[code]))
                 for code, name in enumerate(PHASES) if code != FREE and self.phase_count[code]}
+
+
+def interp_many(x, xp, fps):
+    """``[np.interp(x, xp, fp) for fp in fps]`` with one search of ``x`` in ``xp`` (numpy's formula, bit for bit:
+    slope·(x − xp[j]) + fp[j]; x == xp[j] gives fp[j]; outside, the end values)."""
+    j = np.searchsorted(xp, x, side="right") - 1
+    last = len(xp) - 1
+    if last < 1:
+        return [np.interp(x, xp, fp) for fp in fps]
+    jc = np.clip(j, 0, last - 1)
+    dx = x - xp[jc]
+    h = xp[jc + 1] - xp[jc]
+    at = x == xp[jc]
+    hi, lo = j >= last, j < 0
+    out = []
+    for fp in fps:
+        f0 = fp[jc]
+        with np.errstate(invalid="ignore"):   # inf − inf: handed to np.interp below
+            r = (fp[jc + 1] - f0) / h * dx + f0
+        r = np.where(at, f0, r)
+        r[hi] = fp[last]
+        r[lo] = fp[0]
+        if np.isnan(r).any():   # numpy's fallbacks for infinite values: let it decide
+            r = np.interp(x, xp, fp)
+        out.append(r)
+    return out
 
 
 def soft_contact(names) -> bool:
