@@ -29,7 +29,7 @@ import numpy as np
 
 from common import terms as T
 
-from .engine import as_episode_array, grid_search, rms_of, soft_contact
+from .engine import BatchSSE, as_episode_array, grid_search, rms_of, soft_contact
 from .records import HC_N_RANGE, Candidate, ModelState
 
 __all__ = ["EFFECTS", "Effect", "Terms", "Shaped", "HuntCrossley", "ForceDelay", "ContactPosition", "effect_for_name",
@@ -247,17 +247,13 @@ class Shaped(Effect):
         keys = list(self.GRIDS[name])
         grids = [np.log(np.geomspace(*self.GRIDS[name][k])) for k in keys]
         xe, xd, xdd = e.state_arrays(st, where=e.sub)
-        y_s = e.y[e.sub]
-        cols = list(range(sum(t.n_params for t in kept) + 1))
 
         A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on the shape
 
-        def evaluate(pt):
-            A = np.hstack([A0, e.columns([self._term(name, keys, pt)], xe, xd, xdd)])
-            G, b, yy = e.grams(A, y_s, e.sub_slices)
-            return e.train_sse(G, b, yy, cols)
+        def columns_at(pt):
+            return np.hstack([A0, e.columns([self._term(name, keys, pt)], xe, xd, xdd)])
 
-        return keys, grid_search(e, evaluate, grids)
+        return keys, grid_search(e, BatchSSE(e, columns_at, e.y[e.sub], e.sub_slices), grids)
 
     def evaluate(self, s, st, current, model_terms, plans):
         out = []

@@ -163,6 +163,25 @@ class Engine:
         th = self.solve_many(GG, bb)
         return np.concatenate([yt - yy, [yt]]) - np.einsum("kq,kq->k", th, bb)
 
+    def train_sse_many(self, As, y, slices):
+        """``train_sse`` of all columns for a stack of column blocks As (P, m, q) at once: per-fold Gram
+        matrices with one batched product per fold, every fold's (and the all-data) system in one LAPACK call."""
+        P, _, q = As.shape
+        K = len(slices)
+        G = np.empty((P, K, q, q))
+        b = np.empty((P, K, q))
+        yy = np.empty(K)
+        for k, s in enumerate(slices):
+            Ak = As[:, s]
+            G[:, k] = np.matmul(Ak.transpose(0, 2, 1), Ak)
+            b[:, k] = np.matmul(y[s], Ak)
+            yy[k] = y[s] @ y[s]
+        Gt, bt, yt = G.sum(1), b.sum(1), yy.sum()
+        GG = np.concatenate([Gt[:, None] - G, Gt[:, None]], axis=1)
+        bb = np.concatenate([bt[:, None] - b, bt[:, None]], axis=1)
+        th = self.solve_many(GG.reshape(-1, q, q), bb.reshape(-1, q)).reshape(P, K + 1, q)
+        return np.concatenate([yt - yy, [yt]])[None] - np.einsum("pkq,pkq->pk", th, bb)
+
     def cv(self, A, cols=None):
         """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""
         if cols is not None:
@@ -254,20 +273,47 @@ def rms_of(v) -> float:
 # nonlinear search (per fold, on training folds only)
 
 
+class BatchSSE:
+    """A grid search's ``evaluate`` from a column builder: ``columns_at(point) -> A`` (m, q), training SSE of
+    all q columns per fold and for all data (``Engine.train_sse``), for many points at once."""
+
+    CHUNK_BYTES = 32 << 20   # column blocks stacked at most this large
+
+    def __init__(self, eng: Engine, columns_at, y, slices):
+        self.eng, self.columns_at, self.y, self.slices = eng, columns_at, y, slices
+
+    def __call__(self, point):
+        return self.many([point])[0]
+
+    def many(self, points):
+        out = []
+        A = self.columns_at(points[0])
+        step = max(1, int(self.CHUNK_BYTES // max(A.nbytes, 1)))
+        for i in range(0, len(points), step):
+            block = [A] if i == 0 else []
+            block += [self.columns_at(pt) for pt in points[i + len(block):i + step]]
+            out.append(self.eng.train_sse_many(np.stack(block), self.y, self.slices))
+        return np.concatenate(out)
+
+
 def grid_search(eng: Engine, evaluate, grids, refine_steps=7):
     """Minimise training SSE over a product grid, per fold and for all data.
 
-    ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data).
-    Coarse grid → fine grid around the all-data minimum → per-fold argmin and
-    parabolic refinement along each axis. Returns a list of K+1 points.
+    ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data);
+    a :class:`BatchSSE` evaluates the whole grid at once. Coarse grid → fine
+    grid around the all-data minimum → per-fold argmin and parabolic
+    refinement along each axis. Returns a list of K+1 points.
     """
     dims = len(grids)
 
     def run(gs):
         shape = tuple(len(g) for g in gs)
+        pts = [tuple(g[i] for g, i in zip(gs, ii)) for ii in np.ndindex(*shape)]
+        if isinstance(evaluate, BatchSSE):
+            return evaluate.many(pts).reshape(shape + (eng.K + 1,))
         vals = np.empty(shape + (eng.K + 1,))
-        for ii in np.ndindex(*shape):
-            vals[ii] = evaluate(tuple(g[i] for g, i in zip(gs, ii)))
+        for ii, pt in zip(np.ndindex(*shape), pts):
+            vals[ii] = evaluate(pt)
         return vals
 
     coarse = run(grids)

@@ -16,7 +16,7 @@ import numpy as np
 from common import terms as T
 
 from .effects import EFFECTS, effect_for_name, effect_for_spec
-from .engine import Engine, as_episode_array, grid_search, rms_of
+from .engine import BatchSSE, Engine, as_episode_array, grid_search, rms_of
 from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
 
 __all__ = ["Search"]
@@ -129,21 +129,17 @@ class Search:
         base = as_episode_array(st.contact_shift_m, len(xc)) if isinstance(st.contact_shift_m, np.ndarray) \
             else np.full(len(xc), float(st.contact_shift_m))
         sub = e.sub
-        y_s = e.y[sub]
-        cols = list(range(sum(t.n_params for t in terms)))
 
         def shifts(X):
             return base + (xc - X)
 
-        def evaluate(pt):
+        def columns_at(pt):
             xe, xd, xdd = e.state_arrays(st, where=sub, shift=shifts(pt[0]))
-            A = e.columns(terms, xe, xd, xdd)
-            G, b, yy = e.grams(A, y_s, e.sub_slices)
-            return e.train_sse(G, b, yy, cols)
+            return e.columns(terms, xe, xd, xdd)
 
         span = 0.1 * e.depth_scale
         grid = np.linspace(float(xc.min()) - span, float(xc.max()) + 0.5 * span, 41)
-        return grid_search(e, evaluate, [grid]), shifts
+        return grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [grid]), shifts
 
     def finish(self, current: Fit, effect, spec, kind, variant, replaces, res, theta, pred, model: T.Model,
                 new_state: ModelState, extra_params: dict, extra_units: dict, own_params, n_extra, notes):
@@ -258,8 +254,6 @@ class Search:
         """
         e = self.eng
         sub = e.sub
-        y_s = e.y[sub]
-        qcols = list(range(sum(t.n_params for t in kept) + 2))
 
         def search(state, grid):
             if len(grid) == 1:
@@ -267,12 +261,10 @@ class Search:
             xe, xd, xdd = e.state_arrays(state, where=sub)
             A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on n
 
-            def evaluate(pt):
-                A = np.hstack([A0, e.columns([self.hc(pt[0])], xe, xd, xdd)])
-                G, b, yy = e.grams(A, y_s, e.sub_slices)
-                return e.train_sse(G, b, yy, qcols)
+            def columns_at(pt):
+                return np.hstack([A0, e.columns([self.hc(pt[0])], xe, xd, xdd)])
 
-            return grid_search(e, evaluate, [grid])
+            return grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [grid])
 
         grid = np.array([float(fixed_n)]) if fixed_n is not None else np.round(
             np.arange(HC_N_RANGE[0], HC_N_RANGE[1] + 1e-9, 0.1), 3)
@@ -333,15 +325,11 @@ class Search:
         if fixed_d is not None:
             return [(float(fixed_d),)] * (e.K + 1)
         sub = e.sub
-        y_s = e.y[sub]
-        cols = list(range(sum(t.n_params for t in terms)))
 
-        def evaluate(pt):
+        def columns_at(pt):
             xe, xd, xdd = e.state_arrays(st, where=sub, delay=pt[0])
-            A = e.columns(terms, xe, xd, xdd)
-            G, b, yy = e.grams(A, y_s, e.sub_slices)
-            return e.train_sse(G, b, yy, cols)
+            return e.columns(terms, xe, xd, xdd)
 
         step = max(self.prep.dt_s, 0.002)
         grid = np.arange(DELAY_RANGE_S[0], DELAY_RANGE_S[1] + 1e-12, step)
-        return grid_search(e, evaluate, [grid])
+        return grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [grid])

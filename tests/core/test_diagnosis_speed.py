@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.diagnosis.engine import interp_many
+from common import diagnosis as D
+from common import terms as T
+from common.diagnosis.engine import BatchSSE, Engine, interp_many
+from tests.helpers import csvgen
 
 
 def test_interp_many_is_numpys_interp_bit_for_bit():
@@ -24,3 +27,24 @@ def test_interp_many_lets_numpy_handle_infinite_values():
     fp = np.array([1.0, np.inf, np.inf, 2.0])
     x = np.array([-1.0, 0.5, 1.0, 1.5, 2.5, 3.0, 4.0])
     assert np.array_equal(interp_many(x, xp, [fp])[0], np.interp(x, xp, fp))
+
+
+def test_batched_grid_sse_is_the_per_point_sse():
+    """BatchSSE (one product per fold for all grid points, one LAPACK call) against grams + train_sse per point."""
+    rec = csvgen.generate(["hunt_crossley"], seed=2, duration_s=12.0)
+    e = Engine(D.prepare(rec.t, rec.x, rec.f))
+    xe, xd, xdd = e.state_arrays(D.ModelState(["mass"]), where=e.sub)
+    y = e.y[e.sub]
+
+    def columns_at(pt):
+        return e.columns([T.parse_spec("mass"), T.parse_spec(f"hunt_crossley(n={pt[0]:g})")], xe, xd, xdd)
+
+    pts = [(n,) for n in np.arange(1.0, 3.01, 0.25)]
+    batch = BatchSSE(e, columns_at, y, e.sub_slices)
+    batch.CHUNK_BYTES = 3 * columns_at(pts[0]).nbytes       # several chunks, the last one short
+    got = batch.many(pts)
+    for pt, row in zip(pts, got):
+        A = columns_at(pt)
+        want = e.train_sse(*e.grams(A, y, e.sub_slices), list(range(A.shape[1])))
+        np.testing.assert_allclose(row, want, rtol=1e-9)
+    assert got.shape == (len(pts), e.K + 1)
