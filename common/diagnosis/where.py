@@ -77,12 +77,11 @@ def _depth(eng, res, noise):
 def _holds(eng, res, noise, dt):
     hold = eng.phase == HOLD
     idx = eng.idx
-    s = np.flatnonzero(hold & np.concatenate([[True], (np.diff(idx) != 1) | ~hold[:-1]]))
+    cont = hold[1:] & hold[:-1] & (np.diff(idx) == 1)      # sample i+1 goes on the hold of sample i
+    s = np.flatnonzero(hold & np.concatenate([[True], ~cont]))
+    ends = np.flatnonzero(hold & np.concatenate([~cont, [True]]))
     drops = []
-    for a in s:
-        e = a
-        while e + 1 < len(idx) and hold[e + 1] and idx[e + 1] == idx[e] + 1:
-            e += 1
+    for a, e in zip(s, ends):
         n = e - a + 1
         if n * dt < 0.3:
             continue
