@@ -60,16 +60,18 @@ class Engine:
             dl = dl[self.ep_of[sel]] if len(dl) else 0.0
         if where is self.sub:   # the searches' subset: its arrays taken once
             if self._sub_arrays is None:
-                self._sub_arrays = (self.xe[self.sub], self.xd[self.sub], self.xdd[self.sub], self.t[self.sub])
-            xe_s, xd_s, xdd_s, t_s = self._sub_arrays
+                self._sub_arrays = (self.xe[self.sub], self.xd[self.sub], self.xdd[self.sub], self.t[self.sub],
+                                    self.idx[self.sub])
+            xe_s, xd_s, xdd_s, t_s, i_s = self._sub_arrays
             if d == 0.0:   # copies, as the indexing below makes: callers may write into them
                 return xe_s + dl, xd_s.copy(), xdd_s.copy()
         else:
             if d == 0.0:
                 return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
-            t_s = self.t[sel]
+            t_s, i_s = self.t[sel], self.idx[sel]
         p = self.p
-        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd))
+        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd), 
+                                   guess=i_s - int(round(d / p.dt_s)) if p.dt_s > 0 else None)
         ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
             # the force step came d late: the contact was where the tool was d earlier. The step's own position
@@ -218,13 +220,32 @@ class Engine:
                 for code, name in enumerate(PHASES) if code != FREE and self.phase_count[code]}
 
 
-def interp_many(x, xp, fps):
+def _bracket(x, xp, guess):
+    """``np.searchsorted(xp, x, side="right") − 1`` (the last j with xp[j] ≤ x, −1 if none), from a guess of it:
+    a few steps of ±1 where the guess is off, a search for what is still off after them."""
+    last = len(xp) - 1
+    j = np.clip(guess, -1, last)
+    for _ in range(3):
+        high = (j >= 0) & (xp[np.clip(j, 0, last)] > x)
+        low = (j < last) & (xp[np.clip(j + 1, 0, last)] <= x)
+        if not (high.any() or low.any()):
+            return j
+        j = j - high + low
+    high = (j >= 0) & (xp[np.clip(j, 0, last)] > x)
+    low = (j < last) & (xp[np.clip(j + 1, 0, last)] <= x)
+    off = high | low
+    j[off] = np.searchsorted(xp, x[off], side="right") - 1
+    return j
+
+
+def interp_many(x, xp, fps, guess=None):
     """``[np.interp(x, xp, fp) for fp in fps]`` with one search of ``x`` in ``xp`` (numpy's formula, bit for bit:
-    slope·(x − xp[j]) + fp[j]; x == xp[j] gives fp[j]; outside, the end values)."""
-    j = np.searchsorted(xp, x, side="right") - 1
+    slope·(x − xp[j]) + fp[j]; x == xp[j] gives fp[j]; outside, the end values). ``guess``: the index of each x in
+    xp, about (a shifted sample index on an even clock: then no binary search at all)."""
     last = len(xp) - 1
     if last < 1:
         return [np.interp(x, xp, fp) for fp in fps]
+    j = np.searchsorted(xp, x, side="right") - 1 if guess is None else _bracket(x, xp, guess)
     jc = np.clip(j, 0, last - 1)
     dx = x - xp[jc]
     h = xp[jc + 1] - xp[jc]

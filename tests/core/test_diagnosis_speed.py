@@ -22,6 +22,23 @@ def test_interp_many_is_numpys_interp_bit_for_bit():
             assert np.array_equal(g, np.interp(x - shift, xp, fp))
 
 
+def test_interp_many_from_a_guess_is_the_search():
+    """A guessed index (the sample index shifted by the delay) gives the same bracket as the search, even where the
+    guess is far off (a gap in the clock) or outside."""
+    rng = np.random.default_rng(3)
+    xp = np.cumsum(np.full(4000, 1e-3))
+    xp[2000:] += 0.05                                         # a 50 ms gap: guesses past it are 50 samples off
+    xp[100:110] += np.linspace(0, 2e-4, 10)                  # an uneven stretch
+    fps = [rng.normal(size=len(xp))]
+    idx = np.sort(rng.choice(len(xp), 1500, replace=False))
+    for d in (0.0, 0.002, 0.0137, -0.02, 3.0, -3.0):
+        x = xp[idx] - d
+        want = np.interp(x, xp, fps[0])
+        got = interp_many(x, xp, fps, guess=idx - int(round(d / 1e-3)))[0]
+        assert np.array_equal(got, want)
+        assert np.array_equal(interp_many(x, xp, fps, guess=np.zeros(len(x), dtype=np.int64))[0], want)
+
+
 def test_interp_many_lets_numpy_handle_infinite_values():
     xp = np.array([0.0, 1.0, 2.0, 3.0])
     fp = np.array([1.0, np.inf, np.inf, 2.0])
