@@ -115,7 +115,9 @@ def _plot_compare(plt, dg, path, sl=None, title=""):
     ax[2].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
-    fig.tight_layout()
+    # fixed margins, not tight_layout (a third of the plot's time): the widest that tight_layout chose on the test
+    # records (left 0.077-0.098, hspace 0.10-0.12), with room for a digit more
+    fig.subplots_adjust(left=0.105, right=0.986, bottom=0.078, top=0.954, hspace=0.13)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -147,7 +149,7 @@ def _plot_phases(plt, dg, path):
     ax[1].legend(fontsize=7, markerscale=6, ncol=4, loc="upper right")
     ax[1].grid(alpha=0.3)
     fig.suptitle("where it fails: error per phase", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.105, right=0.982, bottom=0.146, top=0.878, wspace=0.2)   # as tight_layout's, fixed
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -190,7 +192,7 @@ def _plot_residuals(plt, dg, path):
     ax[0].set_ylabel("measured − model (N)")
     ax[0].legend(fontsize=8)
     fig.suptitle("residual of the current model against the state (contact samples)", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.984, bottom=0.136, top=0.887, wspace=0.07)   # as tight_layout's, fixed
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
