@@ -251,9 +251,9 @@ class Shaped(Effect):
         A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on the shape
 
         def columns_at(pt):
-            return np.hstack([A0, e.columns([self._term(name, keys, pt)], xe, xd, xdd)])
+            return e.columns([self._term(name, keys, pt)], xe, xd, xdd)
 
-        return keys, grid_search(e, BatchSSE(e, columns_at, e.y[e.sub], e.sub_slices), grids)
+        return keys, grid_search(e, BatchSSE(e, columns_at, e.y[e.sub], e.sub_slices, fixed=A0), grids)
 
     def evaluate(self, s, st, current, model_terms, plans):
         out = []

@@ -296,24 +296,32 @@ def rms_of(v) -> float:
 
 class BatchSSE:
     """A grid search's ``evaluate`` from a column builder: ``columns_at(point) -> A`` (m, q), training SSE of
-    all q columns per fold and for all data (``Engine.train_sse``), for many points at once."""
+    all q columns per fold and for all data (``Engine.train_sse``), for many points at once. ``fixed``: columns
+    that no point changes, put before each point's own (as ``np.hstack([fixed, columns_at(point)])``)."""
 
     CHUNK_BYTES = 32 << 20   # column blocks stacked at most this large
 
-    def __init__(self, eng: Engine, columns_at, y, slices):
+    def __init__(self, eng: Engine, columns_at, y, slices, fixed=None):
         self.eng, self.columns_at, self.y, self.slices = eng, columns_at, y, slices
+        self.fixed = fixed
 
     def __call__(self, point):
         return self.many([point])[0]
 
     def many(self, points):
         out = []
-        A = self.columns_at(points[0])
-        step = max(1, int(self.CHUNK_BYTES // max(A.nbytes, 1)))
+        first = self.columns_at(points[0])
+        p0 = 0 if self.fixed is None else self.fixed.shape[1]
+        m, q = first.shape[0], p0 + first.shape[1]
+        step = max(1, int(self.CHUNK_BYTES // max(8 * m * q, 1)))
         for i in range(0, len(points), step):
-            block = [A] if i == 0 else []
-            block += [self.columns_at(pt) for pt in points[i + len(block):i + step]]
-            out.append(self.eng.train_sse_many(np.stack(block), self.y, self.slices))
+            pts = points[i:i + step]
+            block = np.empty((len(pts), m, q))
+            if p0:
+                block[:, :, :p0] = self.fixed
+            for k, pt in enumerate(pts):
+                block[k, :, p0:] = first if i + k == 0 else self.columns_at(pt)
+            out.append(self.eng.train_sse_many(block, self.y, self.slices))
         return np.concatenate(out)
 
 

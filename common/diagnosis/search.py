@@ -262,9 +262,9 @@ class Search:
             A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on n
 
             def columns_at(pt):
-                return np.hstack([A0, e.columns([self.hc(pt[0])], xe, xd, xdd)])
+                return e.columns([self.hc(pt[0])], xe, xd, xdd)
 
-            return grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [grid])
+            return grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices, fixed=A0), [grid])
 
         grid = np.array([float(fixed_n)]) if fixed_n is not None else np.round(
             np.arange(HC_N_RANGE[0], HC_N_RANGE[1] + 1e-9, 0.1), 3)

@@ -65,3 +65,7 @@ def test_batched_grid_sse_is_the_per_point_sse():
         want = e.train_sse(*e.grams(A, y, e.sub_slices), list(range(A.shape[1])))
         np.testing.assert_allclose(row, want, rtol=1e-9)
     assert got.shape == (len(pts), e.K + 1)
+    mass = e.columns([T.parse_spec("mass")], xe, xd, xdd)        # the same columns, the fixed one given apart
+    split = BatchSSE(e, lambda pt: columns_at(pt)[:, 1:], y, e.sub_slices, fixed=mass)
+    split.CHUNK_BYTES = batch.CHUNK_BYTES
+    assert np.array_equal(split.many(pts), got)
