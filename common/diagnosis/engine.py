@@ -46,6 +46,7 @@ class Engine:
         self.xc_ep = np.array([e.contact_position_m for e in prep.episodes]) if prep.episodes else np.zeros(0)
         self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
         self._ctx = None
+        self._sub_arrays = None
         self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
 
     # -- states -------------------------------------------------------------
@@ -57,13 +58,20 @@ class Engine:
         sel = slice(None) if where is None else where
         if isinstance(dl, np.ndarray):
             dl = dl[self.ep_of[sel]] if len(dl) else 0.0
-        if d == 0.0:
-            return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
+        if where is self.sub:   # the searches' subset: its arrays taken once
+            if self._sub_arrays is None:
+                self._sub_arrays = (self.xe[self.sub], self.xd[self.sub], self.xdd[self.sub], self.t[self.sub],
+                                    self.idx[self.sub])
+            xe_s, xd_s, xdd_s, t_s, i_s = self._sub_arrays
+            if d == 0.0:   # copies, as the indexing below makes: callers may write into them
+                return xe_s + dl, xd_s.copy(), xdd_s.copy()
+        else:
+            if d == 0.0:
+                return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
+            t_s, i_s = self.t[sel], self.idx[sel]
         p = self.p
-        tt = self.t[sel] - d
-        xs = np.interp(tt, p.t, p.x)
-        xds = np.interp(tt, p.t, p.xd)
-        xdds = np.interp(tt, p.t, p.xdd)
+        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd), 
+                                   guess=i_s - int(round(d / p.dt_s)) if p.dt_s > 0 else None)
         ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
             # the force step came d late: the contact was where the tool was d earlier. The step's own position
@@ -157,6 +165,25 @@ class Engine:
         th = self.solve_many(GG, bb)
         return np.concatenate([yt - yy, [yt]]) - np.einsum("kq,kq->k", th, bb)
 
+    def train_sse_many(self, As, y, slices):
+        """``train_sse`` of all columns for a stack of column blocks As (P, m, q) at once: per-fold Gram
+        matrices with one batched product per fold, every fold's (and the all-data) system in one LAPACK call."""
+        P, _, q = As.shape
+        K = len(slices)
+        G = np.empty((P, K, q, q))
+        b = np.empty((P, K, q))
+        yy = np.empty(K)
+        for k, s in enumerate(slices):
+            Ak = As[:, s]
+            G[:, k] = np.matmul(Ak.transpose(0, 2, 1), Ak)
+            b[:, k] = np.matmul(y[s], Ak)
+            yy[k] = y[s] @ y[s]
+        Gt, bt, yt = G.sum(1), b.sum(1), yy.sum()
+        GG = np.concatenate([Gt[:, None] - G, Gt[:, None]], axis=1)
+        bb = np.concatenate([bt[:, None] - b, bt[:, None]], axis=1)
+        th = self.solve_many(GG.reshape(-1, q, q), bb.reshape(-1, q)).reshape(P, K + 1, q)
+        return np.concatenate([yt - yy, [yt]])[None] - np.einsum("pkq,pkq->pk", th, bb)
+
     def cv(self, A, cols=None):
         """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""
         if cols is not None:
@@ -193,6 +220,51 @@ class Engine:
                 for code, name in enumerate(PHASES) if code != FREE and self.phase_count[code]}
 
 
+def _bracket(x, xp, guess):
+    """``np.searchsorted(xp, x, side="right") − 1`` (the last j with xp[j] ≤ x, −1 if none), from a guess of it:
+    a few steps of ±1 where the guess is off, a search for what is still off after them."""
+    last = len(xp) - 1
+    j = np.clip(guess, -1, last)
+    for _ in range(3):
+        high = (j >= 0) & (xp[np.clip(j, 0, last)] > x)
+        low = (j < last) & (xp[np.clip(j + 1, 0, last)] <= x)
+        if not (high.any() or low.any()):
+            return j
+        j = j - high + low
+    high = (j >= 0) & (xp[np.clip(j, 0, last)] > x)
+    low = (j < last) & (xp[np.clip(j + 1, 0, last)] <= x)
+    off = high | low
+    j[off] = np.searchsorted(xp, x[off], side="right") - 1
+    return j
+
+
+def interp_many(x, xp, fps, guess=None):
+    """``[np.interp(x, xp, fp) for fp in fps]`` with one search of ``x`` in ``xp`` (numpy's formula, bit for bit:
+    slope·(x − xp[j]) + fp[j]; x == xp[j] gives fp[j]; outside, the end values). ``guess``: the index of each x in
+    xp, about (a shifted sample index on an even clock: then no binary search at all)."""
+    last = len(xp) - 1
+    if last < 1:
+        return [np.interp(x, xp, fp) for fp in fps]
+    j = np.searchsorted(xp, x, side="right") - 1 if guess is None else _bracket(x, xp, guess)
+    jc = np.clip(j, 0, last - 1)
+    dx = x - xp[jc]
+    h = xp[jc + 1] - xp[jc]
+    at = x == xp[jc]
+    hi, lo = j >= last, j < 0
+    out = []
+    for fp in fps:
+        f0 = fp[jc]
+        with np.errstate(invalid="ignore"):   # inf − inf: handed to np.interp below
+            r = (fp[jc + 1] - f0) / h * dx + f0
+        r = np.where(at, f0, r)
+        r[hi] = fp[last]
+        r[lo] = fp[0]
+        if np.isnan(r).any():   # numpy's fallbacks for infinite values: let it decide
+            r = np.interp(x, xp, fp)
+        out.append(r)
+    return out
+
+
 def soft_contact(names) -> bool:
     """A model whose force rises from zero slope at contact (no linear spring): contact points need refining."""
     names = set(names)
@@ -222,20 +294,55 @@ def rms_of(v) -> float:
 # nonlinear search (per fold, on training folds only)
 
 
+class BatchSSE:
+    """A grid search's ``evaluate`` from a column builder: ``columns_at(point) -> A`` (m, q), training SSE of
+    all q columns per fold and for all data (``Engine.train_sse``), for many points at once. ``fixed``: columns
+    that no point changes, put before each point's own (as ``np.hstack([fixed, columns_at(point)])``)."""
+
+    CHUNK_BYTES = 32 << 20   # column blocks stacked at most this large
+
+    def __init__(self, eng: Engine, columns_at, y, slices, fixed=None):
+        self.eng, self.columns_at, self.y, self.slices = eng, columns_at, y, slices
+        self.fixed = fixed
+
+    def __call__(self, point):
+        return self.many([point])[0]
+
+    def many(self, points):
+        out = []
+        first = self.columns_at(points[0])
+        p0 = 0 if self.fixed is None else self.fixed.shape[1]
+        m, q = first.shape[0], p0 + first.shape[1]
+        step = max(1, int(self.CHUNK_BYTES // max(8 * m * q, 1)))
+        for i in range(0, len(points), step):
+            pts = points[i:i + step]
+            block = np.empty((len(pts), m, q))
+            if p0:
+                block[:, :, :p0] = self.fixed
+            for k, pt in enumerate(pts):
+                block[k, :, p0:] = first if i + k == 0 else self.columns_at(pt)
+            out.append(self.eng.train_sse_many(block, self.y, self.slices))
+        return np.concatenate(out)
+
+
 def grid_search(eng: Engine, evaluate, grids, refine_steps=7):
     """Minimise training SSE over a product grid, per fold and for all data.
 
-    ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data).
-    Coarse grid → fine grid around the all-data minimum → per-fold argmin and
-    parabolic refinement along each axis. Returns a list of K+1 points.
+    ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data);
+    a :class:`BatchSSE` evaluates the whole grid at once. Coarse grid → fine
+    grid around the all-data minimum → per-fold argmin and parabolic
+    refinement along each axis. Returns a list of K+1 points.
     """
     dims = len(grids)
 
     def run(gs):
         shape = tuple(len(g) for g in gs)
+        pts = [tuple(g[i] for g, i in zip(gs, ii)) for ii in np.ndindex(*shape)]
+        if isinstance(evaluate, BatchSSE):
+            return evaluate.many(pts).reshape(shape + (eng.K + 1,))
         vals = np.empty(shape + (eng.K + 1,))
-        for ii in np.ndindex(*shape):
-            vals[ii] = evaluate(tuple(g[i] for g, i in zip(gs, ii)))
+        for ii, pt in zip(np.ndindex(*shape), pts):
+            vals[ii] = evaluate(pt)
         return vals
 
     coarse = run(grids)

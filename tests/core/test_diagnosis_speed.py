@@ -1,0 +1,71 @@
+"""The diagnosis's speed-ups compute the same numbers as the plain code they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common import diagnosis as D
+from common import terms as T
+from common.diagnosis.engine import BatchSSE, Engine, interp_many
+from tests.helpers import csvgen
+
+
+def test_interp_many_is_numpys_interp_bit_for_bit():
+    rng = np.random.default_rng(7)
+    xp = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, 5000))      # uneven steps, as a recording's clock
+    fps = [rng.normal(size=len(xp)), np.cumsum(rng.normal(size=len(xp))), np.zeros(len(xp))]
+    x = np.concatenate([[xp[0] - 1.0, xp[0], xp[-1], xp[-1] + 1.0], xp[::7], rng.uniform(xp[0] - 0.1, xp[-1] + 0.1,
+                                                                                          3000)])
+    for shift in (0.0, 0.0137, -0.02):
+        got = interp_many(x - shift, xp, fps)
+        for g, fp in zip(got, fps):
+            assert np.array_equal(g, np.interp(x - shift, xp, fp))
+
+
+def test_interp_many_from_a_guess_is_the_search():
+    """A guessed index (the sample index shifted by the delay) gives the same bracket as the search, even where the
+    guess is far off (a gap in the clock) or outside."""
+    rng = np.random.default_rng(3)
+    xp = np.cumsum(np.full(4000, 1e-3))
+    xp[2000:] += 0.05                                         # a 50 ms gap: guesses past it are 50 samples off
+    xp[100:110] += np.linspace(0, 2e-4, 10)                  # an uneven stretch
+    fps = [rng.normal(size=len(xp))]
+    idx = np.sort(rng.choice(len(xp), 1500, replace=False))
+    for d in (0.0, 0.002, 0.0137, -0.02, 3.0, -3.0):
+        x = xp[idx] - d
+        want = np.interp(x, xp, fps[0])
+        got = interp_many(x, xp, fps, guess=idx - int(round(d / 1e-3)))[0]
+        assert np.array_equal(got, want)
+        assert np.array_equal(interp_many(x, xp, fps, guess=np.zeros(len(x), dtype=np.int64))[0], want)
+
+
+def test_interp_many_lets_numpy_handle_infinite_values():
+    xp = np.array([0.0, 1.0, 2.0, 3.0])
+    fp = np.array([1.0, np.inf, np.inf, 2.0])
+    x = np.array([-1.0, 0.5, 1.0, 1.5, 2.5, 3.0, 4.0])
+    assert np.array_equal(interp_many(x, xp, [fp])[0], np.interp(x, xp, fp))
+
+
+def test_batched_grid_sse_is_the_per_point_sse():
+    """BatchSSE (one product per fold for all grid points, one LAPACK call) against grams + train_sse per point."""
+    rec = csvgen.generate(["hunt_crossley"], seed=2, duration_s=12.0)
+    e = Engine(D.prepare(rec.t, rec.x, rec.f))
+    xe, xd, xdd = e.state_arrays(D.ModelState(["mass"]), where=e.sub)
+    y = e.y[e.sub]
+
+    def columns_at(pt):
+        return e.columns([T.parse_spec("mass"), T.parse_spec(f"hunt_crossley(n={pt[0]:g})")], xe, xd, xdd)
+
+    pts = [(n,) for n in np.arange(1.0, 3.01, 0.25)]
+    batch = BatchSSE(e, columns_at, y, e.sub_slices)
+    batch.CHUNK_BYTES = 3 * columns_at(pts[0]).nbytes       # several chunks, the last one short
+    got = batch.many(pts)
+    for pt, row in zip(pts, got):
+        A = columns_at(pt)
+        want = e.train_sse(*e.grams(A, y, e.sub_slices), list(range(A.shape[1])))
+        np.testing.assert_allclose(row, want, rtol=1e-9)
+    assert got.shape == (len(pts), e.K + 1)
+    mass = e.columns([T.parse_spec("mass")], xe, xd, xdd)        # the same columns, the fixed one given apart
+    split = BatchSSE(e, lambda pt: columns_at(pt)[:, 1:], y, e.sub_slices, fixed=mass)
+    split.CHUNK_BYTES = batch.CHUNK_BYTES
+    assert np.array_equal(split.many(pts), got)
