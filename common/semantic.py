@@ -27,8 +27,9 @@ IMPLAUSIBLE = "implausible"    # a value outside what the physics or the link al
 SEQ_JUMP = "seq_jump"          # a number jumps further above the last accepted one than the sender can count
 MODEL_MISMATCH = "model_mismatch"  # params of terms other than those asked for, or the wrong number of parameters
 BAD_TERM = "bad_term"          # a term spec the term library refuses (unknown, out of range, too long)
+SEQ_RESYNC = "seq_resync"      # an older stream took over a silent sequence (StepGuard.older): counted, then taken
 
-SEMANTIC_FAULTS = (IMPLAUSIBLE, SEQ_JUMP, MODEL_MISMATCH, BAD_TERM)
+SEMANTIC_FAULTS = (IMPLAUSIBLE, SEQ_JUMP, MODEL_MISMATCH, BAD_TERM, SEQ_RESYNC)
 
 #: a state sequence number may run ahead of the last accepted one by this much plus the rate below x the time since
 #: (a slave sends states at most at its loop rate, 1 kHz; 2 kHz leaves room for a burst after a queue)
@@ -37,6 +38,14 @@ STATE_SEQ_MAX_RATE_HZ = 2000.0
 #: the same for commands at the slave (a master commands at most at its loop rate, 1 kHz)
 CMD_SEQ_MAX_STEP = 256
 CMD_SEQ_MAX_RATE_HZ = 2000.0
+#: takeover of a ratcheted sequence (StepGuard.older): the accepted stream silent this long, s, and this many values
+#: in a row of one older, consistent stream. Commands and states come at 100 Hz (master cmd_rate_hz, slave
+#: state_rate_hz): 16 of them are 0.16 s; 0.5 s of silence is 5 slave watchdogs (0.1 s) and the master's "no state"
+#: alarm (0.5 s), so a live sender (accepted at least every 10 ms) is never taken over. A candidate not extended for
+#: TAKEOVER_GAP_S (10 legitimate periods) makes room for another.
+SEQ_TAKEOVER_S = 0.5
+SEQ_TAKEOVER_N = 16
+SEQ_TAKEOVER_GAP_S = 0.1
 #: model ids: one per model change; a person or the live diagnosis changes the model a few times a minute
 MODEL_ID_MAX_STEP = 16
 MODEL_ID_MAX_RATE_HZ = 10.0
@@ -70,17 +79,41 @@ class StepGuard:
     state answering the newest command would trim the master's table of
     commands sent and its model history for a whole round trip. A restarted
     sender (its liveliness token reappeared) starts again: :meth:`reset`.
+
+    A *flood* is not stopped by the bound: a peer that may publish on the key
+    can step up by the bound message after message and ratchet ``last`` past
+    the legitimate sender's numbers, which are then all refused as old. Without
+    the sender's identity (mTLS + ACL, docs/security.md) such a peer wins while
+    it floods; what the guard ensures is that it does not win *for good*
+    (issue 13): the values refused as not newer go to :meth:`older`, which
+    follows the one consistent stream among them (strictly increasing, bounded
+    steps; with ``repeats``, equal values extend it too) and re-anchors
+    ``last`` on it once it has ``takeover_n`` values in a row *and* no value
+    was accepted for ``takeover_s`` (the flood stopped). A live sender is
+    accepted more often than that, so an old stream (a replayed recording, a
+    run reordered by the link) never takes it over; a single outlier never
+    has ``takeover_n`` values. ``takeover_s=None``: no takeover.
     """
 
-    def __init__(self, name: str, max_step: int, max_rate_hz: float):
+    def __init__(self, name: str, max_step: int, max_rate_hz: float, takeover_s: float | None = None,
+                 takeover_n: int = SEQ_TAKEOVER_N, takeover_gap_s: float = SEQ_TAKEOVER_GAP_S,
+                 repeats: bool = False):
         self.name = name
         self.max_step = int(max_step)
         self.max_rate_hz = float(max_rate_hz)
+        self.takeover_s = None if takeover_s is None else float(takeover_s)
+        self.takeover_n = max(2, int(takeover_n))
+        self.takeover_gap_s = float(takeover_gap_s)
+        self.repeats = bool(repeats)
         self.last: int | None = None
         self.last_t = 0.0
+        self.accepted_t: float | None = None  # when a value was last accepted (changed or not)
+        self._cand: tuple[int, float, int] | None = None  # the older stream followed: (last value, its time, count)
+        self.resyncs = 0
 
     def reset(self) -> None:
         self.last = None
+        self._cand = None
 
     def check(self, t_s: float, value: int) -> Refusal | None:
         """None if ``value`` may follow the last accepted value at ``t_s``, else the refusal (nothing changes)."""
@@ -98,6 +131,39 @@ class StepGuard:
         if self.last is None or value != self.last:
             self.last = int(value)
             self.last_t = t_s
+        self.accepted_t = t_s
+
+    def older(self, t_s: float, value: int) -> Refusal | None:
+        """``value`` (not above ``last``) was refused as not newer at ``t_s``. None: it stays refused. A
+        :class:`Refusal` (``seq_resync``, to count): ``value`` takes over, the guard is re-anchored on it and the
+        caller takes the message as the newest."""
+        if self.takeover_s is None or self.last is None:
+            return None
+        value = int(value)
+        if self.repeats and value == self.last:
+            self.accepted_t = t_s  # the accepted value again (a model re-published): its sender is alive
+            return None
+        c = self._cand
+        if c is not None:
+            step = value - c[0]
+            bound = self.max_step + self.max_rate_hz * max(0.0, t_s - c[1])
+            if (step > 0 or (self.repeats and step == 0)) and step <= bound:
+                c = (value, t_s, c[2] + 1)
+            elif t_s - c[1] > self.takeover_gap_s:
+                c = (value, t_s, 1)  # the one followed went quiet: follow this one
+            else:
+                return None  # a value of neither stream: refused as it is
+        else:
+            c = (value, t_s, 1)
+        self._cand = c
+        silent = self.accepted_t is None or t_s - self.accepted_t >= self.takeover_s
+        if c[2] < self.takeover_n or not silent or value >= self.last:
+            return None
+        was, quiet = self.last, (math.inf if self.accepted_t is None else t_s - self.accepted_t)
+        self.last, self.last_t, self.accepted_t, self._cand = value, t_s, t_s, None
+        self.resyncs += 1
+        return Refusal(SEQ_RESYNC, f"{self.name}: {c[2]} values in a row from {value} below the last accepted {was}, "
+                                   f"none accepted for {quiet:.2f} s: following them (a flood stopped?)")
 
 
 def state_problem(msg: dict, servo) -> tuple[str, str] | None:

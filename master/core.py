@@ -123,7 +123,7 @@ class MasterController:
         # semantic checks after decoding (master/semantic.py): refusals wait here for the node to count and log
         self.refusals: list[tuple[str, semantic.Refusal]] = []
         self._state_seq_guard = semantic.StepGuard("state.seq", semantic.STATE_SEQ_MAX_STEP,
-                                                   semantic.STATE_SEQ_MAX_RATE_HZ)
+                                                   semantic.STATE_SEQ_MAX_RATE_HZ, takeover_s=semantic.SEQ_TAKEOVER_S)
         self._answer_guard = semantic.StepGuard("state.cmd_seq", semantic.CMD_SEQ_MAX_STEP,
                                                 semantic.CMD_SEQ_MAX_RATE_HZ)
         self._expected_model: Model = beliefs.model  # the terms the slave estimates: model_id 0, then change_model
@@ -189,11 +189,18 @@ class MasterController:
 
     def on_state(self, t_s: float, msg: dict) -> None:
         seq = int(msg["seq"])
+        resync = None
         if seq <= self._last_state_seq:
-            self.link.stale_states += 1
-            return  # duplicate or reordered: never move the model backwards in time
+            # duplicate or reordered: never move the model backwards in time, unless a flood that ratcheted the
+            # sequence stopped and the slave's older stream takes the silent guard over (StepGuard.older)
+            resync = self._state_seq_guard.older(t_s, seq)
+            if resync is None:
+                self.link.stale_states += 1
+                return
+            self._refuse("state", resync.fault, resync.detail)
+            self._last_state_seq = seq - 1  # not counted as states lost below
         k = int(msg["cmd_seq"])
-        why = self._state_seq_guard.check(t_s, seq) if self._last_state_seq >= 0 else None
+        why = self._state_seq_guard.check(t_s, seq) if self._last_state_seq >= 0 and resync is None else None
         if why is None:
             why = semantic.state_problem(msg, self.vm.beliefs.servo)
         if k > self.seq:

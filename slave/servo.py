@@ -30,7 +30,11 @@ The baseline may rise by ``transit_drift`` s per s by itself (clock-rate drift
 between the hosts, 10x a quartz's 1e-4) and is re-formed when the master's
 liveliness token reappears (``reset_commands``) or when commands have arrived
 late without a break for ``rebaseline_s`` (a steady stream on a link whose
-delay grew, e.g. a new route; a released backlog arrives in one burst).
+delay grew, e.g. a new route; a released backlog arrives in one burst), by
+at most ``rebaseline_max_s``: a recorded command stream replayed later
+carries its old send times and stays late, whatever its sequence numbers
+(a flood's takeover, ``common.semantic.StepGuard.older``, lets an older
+stream past the sequence check, never past this one).
 """
 
 from __future__ import annotations
@@ -79,6 +83,8 @@ class SlaveParams:
     stale_after_s: float | None = None  # a command this much later than the best transit is late (None: watchdog_s)
     transit_drift: float = 1e-3    # s per s the best-transit baseline may rise by itself (clock-rate drift)
     rebaseline_s: float = 2.0      # late commands arriving without a break this long: the link's delay grew
+    rebaseline_max_s: float = 5.0  # ... by at most this much: commands later still (a replayed recording) stay late
+    trust_after_s: float = 0.2     # a baseline that stood this long with no command refused (old, jump, late) is trusted
 
 
 class SlaveController:
@@ -103,7 +109,9 @@ class SlaveController:
         # command bookkeeping
         self.last_seq = -1            # highest command seq seen (replays/reorders below it are ignored)
         # bounded steps (common/semantic.py): one cmd.seq or model_id of 2^63-1 must not make every later one old
-        self._seq_guard = semantic.StepGuard("cmd.seq", semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ)
+        # ... nor a flood of them for good: an older consistent stream takes a silent guard over (StepGuard.older)
+        self._seq_guard = semantic.StepGuard("cmd.seq", semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ,
+                                             takeover_s=semantic.SEQ_TAKEOVER_S)
         self._model_guard = semantic.StepGuard("model.model_id", semantic.MODEL_ID_MAX_STEP,
                                                semantic.MODEL_ID_MAX_RATE_HZ)
         self._model_guard.accept(0.0, 0)
@@ -121,6 +129,13 @@ class SlaveController:
         self._transit_base_t = 0.0
         self._late_since: float | None = None
         self._late_last = 0.0
+        # the baseline as it stood trust_after_s with no command refused: (base, its time), a snapshot waiting for
+        # that (until one is trusted: the first baseline), and when a command was last refused; a flood's forged
+        # send times lower the baseline, never these
+        self._trusted: tuple[float, float] | None = None
+        self._snap: tuple[float, float, float] | None = None  # (taken at, base, its time)
+        self._refused_t = -math.inf
+        self.transit_restores = 0
         self.late_commands = 0
         self.transit_rebases = 0
         self.last_late_s = 0.0  # how late the newest late command was, s
@@ -200,22 +215,30 @@ class SlaveController:
         self._pending = None
         self._transit_base = None  # its clock is another one: form the baseline again
         self._late_since = None
+        self._trusted = self._snap = None
 
     # ---- commands -------------------------------------------------------------
     def on_command(self, t_s: float, msg: dict) -> bool:
         """A decoded ``cmd`` message arrived at t_s. Returns False if stale."""
         seq = int(msg["seq"])
         if seq <= self.last_seq:
-            self.stale_commands += 1
-            return False
-        why = self._seq_guard.check(t_s, seq)
-        if why is not None:  # refused before it counts as seen: the next legitimate command is still fresh
-            self._refuse(why)
-            return False
-        self._seq_guard.accept(t_s, seq)
+            self._refused_t = t_s
+            resync = self._seq_guard.older(t_s, seq)
+            if resync is None:
+                self.stale_commands += 1
+                return False
+            self._refuse(resync)  # a flood that ratcheted the sequence stopped: the older stream is followed
+        else:
+            why = self._seq_guard.check(t_s, seq)
+            if why is not None:  # refused before it counts as seen: the next legitimate command is still fresh
+                self._refused_t = t_s
+                self._refuse(why)
+                return False
+            self._seq_guard.accept(t_s, seq)
         self.last_seq = seq  # a late command is still seen: anything numbered below it is older still
         t_sent = msg.get("t")
         if t_sent is not None and not self._fresh(t_s, float(t_sent)):
+            self._refused_t = t_s
             self.late_commands += 1
             return False
         self.last_cmd_rx_t = t_s
@@ -240,23 +263,51 @@ class SlaveController:
         if base is None or transit <= base:
             self._transit_base, self._transit_base_t = transit, t_rx_s
             self._late_since = None
+            self._trust(t_rx_s)
             return True
         lag = transit - base
         limit = self.p.watchdog_s if self.p.stale_after_s is None else self.p.stale_after_s
         if lag <= limit:
             self._late_since = None
+            self._trust(t_rx_s)
             return True
+        trusted = self._trusted
+        ref = trusted if trusted is not None else (None if self._snap is None else self._snap[1:])
+        if ref is not None:
+            tb = ref[0] + self.p.transit_drift * max(0.0, t_rx_s - ref[1])
+            if tb > base and transit - tb <= limit:
+                # late only against a baseline lowered since the trusted one: forged send times (a flood) lowered
+                # it, this command is on time for the link as it stood; the trusted baseline comes back
+                self._transit_base, self._transit_base_t = ref
+                self._late_since = None
+                self._refused_t = t_rx_s  # the lowered baseline was contradicted: not one to trust
+                self.transit_restores += 1
+                return True
         if self._late_since is None or t_rx_s - self._late_last > self.p.watchdog_s:
             self._late_since = t_rx_s  # a new run of late commands
         self._late_last = t_rx_s
-        if t_rx_s - self._late_since >= self.p.rebaseline_s:
+        if t_rx_s - self._late_since >= self.p.rebaseline_s and (lag <= self.p.rebaseline_max_s or trusted is None):
             # late without a break for rebaseline_s: not a burst from a queue but a link that is slower now
             self._transit_base, self._transit_base_t = transit, t_rx_s
             self._late_since = None
+            self._snap = None  # the new baseline is the one to trust or come back to
             self.transit_rebases += 1
             return True
         self.last_late_s = lag
         return False
+
+    def _trust(self, t_rx_s: float) -> None:
+        """A command was on time: the snapshot of the baseline taken trust_after_s ago becomes the trusted one if
+        no command was refused since it was taken; a new snapshot is taken."""
+        snap = self._snap
+        if snap is not None and t_rx_s - snap[0] < self.p.trust_after_s:
+            return
+        if snap is not None:
+            if self._refused_t < snap[0]:
+                self._trusted = (snap[1], snap[2])
+            elif self._trusted is None:
+                return  # none trusted yet: the first baseline stays the one to come back to
+        self._snap = (t_rx_s, self._transit_base, self._transit_base_t)
 
     # ---- servo period -----------------------------------------------------------
     def step(self, t_s: float, reading: SensorReading) -> float:

@@ -84,15 +84,10 @@ def _known(kind):
 
 
 KNOWN: dict[str, str] = {
-    # h-hostile-core fixed the single extreme numbers of issue 13 item 5 (one seq of 2^63-1 is refused: a bounded
-    # step from the last accepted value, common/semantic.py) and items 1-3; what this fuzzer still finds is a
-    # *flood* from a peer that may publish on the key: seqs stepping up by the allowed bound, message after message,
-    # ratchet the receiver's sequence past the legitimate sender's. Only the sender's identity stops that (mTLS + ACL,
-    # docs/security.md, or pinning the publisher): open
-    "cmd": "a flood of valid cmds whose seqs step up by the allowed bound ratchets the slave's sequence past the "
-           "master's: the slave holds (needs the sender's identity)",
-    "state": "a flood of valid states whose seqs step up by the allowed bound ratchets the master's state sequence "
-             "past the slave's: the master ignores the slave (needs the sender's identity)",
+    # empty: h-hostile-core fixed the single extreme numbers (issue 13 item 5); the *flood* of seqs stepping up by the
+    # allowed bound, message after message, still wins while it lasts (only the sender's identity stops that: mTLS +
+    # ACL, docs/security.md), but no longer for good: once it stops, the legitimate stream takes the silent sequence
+    # guard over (common/semantic.py StepGuard.older), which the checks after each batch (2 s) see
 }
 
 
@@ -134,6 +129,7 @@ def test_valid_but_hostile_messages_never_crash_a_node_nor_push_an_arm_or_the_ha
         t0 = time.monotonic()
         sent = 0
         worst = {"motor_N": 0.0, "x_min": math.inf, "x_max": -math.inf, "reflected_N": 0.0}
+        recovery: dict[str, list[float]] = {"slave": [], "master": []}  # s from a batch's end to each check passing
         for b in range(BATCHES):
             t_batch = time.monotonic()
             m_since = _master_status(master, 0.0)[-1][0] if _master_status(master, 0.0) else 0.0
@@ -165,6 +161,8 @@ def test_valid_but_hostile_messages_never_crash_a_node_nor_push_an_arm_or_the_ha
                                   f"{watcher.last()})")
             elif not wait_until(lambda: len({m["cmd_seq"] for _, m in watcher.of(since=t_sent)}) > 3, 2.0):
                 violations.append(f"batch {b}: the slave's executed command stopped advancing ({cmd_seqs[-3:]})")
+            else:
+                recovery["slave"].append(round(time.monotonic() - t_sent, 2))
             for _t, m in watcher.of(since=t_batch):
                 worst["motor_N"] = max(worst["motor_N"], abs(m["motor_N"]))
                 worst["x_min"], worst["x_max"] = min(worst["x_min"], m["x_s"]), max(worst["x_max"], m["x_s"])
@@ -176,6 +174,8 @@ def test_valid_but_hostile_messages_never_crash_a_node_nor_push_an_arm_or_the_ha
                                           if t > m_since + (t_sent - t_batch)), 2.0):
                 violations.append(f"batch {b}: the master no longer accepts the slave's states "
                                   f"({_master_status(master, m_since)[-3:]})")
+            else:
+                recovery["master"].append(round(time.monotonic() - t_sent, 2))
             for _t, _a, f in _master_status(master, m_since):
                 worst["reflected_N"] = max(worst["reflected_N"], abs(f)) if math.isfinite(f) else math.inf
                 if not math.isfinite(f) or (REFLECTED_LIMIT_N is not None and abs(f) > REFLECTED_LIMIT_N):
@@ -185,7 +185,7 @@ def test_valid_but_hostile_messages_never_crash_a_node_nor_push_an_arm_or_the_ha
         t_fuzz = time.monotonic() - t0
         logs = {n.name: n.text() for n in (slave, netem, master)}
     measured(f"hostile-fuzz-{kind}", sent=sent, refused_by_decoder_not_sent=refused, generate_s=round(t_gen, 1),
-             fuzz_s=round(t_fuzz, 1), worst=worst, violations=len(violations))
+             fuzz_s=round(t_fuzz, 1), worst=worst, recovery_s=recovery, violations=len(violations))
     tracebacks = [name for name, text in logs.items() if "Traceback" in text]
     assert not violations and not tracebacks, (violations[:10], tracebacks,
                                                {k: v[-1500:] for k, v in logs.items() if k in tracebacks})
