@@ -46,6 +46,12 @@ CMD_SEQ_MAX_RATE_HZ = 2000.0
 SEQ_TAKEOVER_S = 0.5
 SEQ_TAKEOVER_N = 16
 SEQ_TAKEOVER_GAP_S = 0.1
+#: the same for model ids: a master re-publishes its model once a second (master/node.py), so three of its
+#: announcements in a row (equal ids extend the stream) after 3 s with no id accepted take the guard over; a
+#: candidate not extended for 2.5 s (two announcements missed) makes room for another
+MODEL_TAKEOVER_S = 3.0
+MODEL_TAKEOVER_N = 3
+MODEL_TAKEOVER_GAP_S = 2.5
 #: model ids: one per model change; a person or the live diagnosis changes the model a few times a minute
 MODEL_ID_MAX_STEP = 16
 MODEL_ID_MAX_RATE_HZ = 10.0

@@ -349,6 +349,13 @@ class MasterController:
         self.vm.on_params(self._expected_model, msg["theta"], True, msg.get("identified"))
         self._clear_stale("params", t_s)
 
+    def announced_model(self) -> dict:
+        """The ``model`` message fields of the model this master expects now (id and terms): announced from the
+        start even when no change was asked for, so that a slave left on an earlier master's model (or on a
+        flood's model id) comes back to this one (issue 13: a master restarted without --model left the slave
+        estimating the old master's terms, whose params this one then refused for good)."""
+        return dict(model_id=self.model_id, terms=list(self._expected_model.specs))
+
     def change_model(self, terms: list[str]) -> dict:
         """New environment terms (diagnosis, live path): returns the ``model`` message fields."""
         model = semantic.checked_model(terms)  # ValueError naming what is wrong, before anything is published

@@ -101,7 +101,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
 
     ``operator`` is stepped with the loop's time (``SimulatedOperator``, or a device driver with the same
     ``step(t_s, f_felt_N)``); ``rec`` (an open ``Recorder``, or None) takes every message; ``model_msg`` (from
-    ``master.change_model``) asks the slave for a model and is re-published every second.
+    ``master.change_model``, or ``master.announced_model()``: the CLI always passes one) asks the slave for a model
+    and is re-published every second.
     """
     robot = opts.robot
     dt = opts.dt_s

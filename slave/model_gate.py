@@ -35,9 +35,10 @@ class ModelGate:
         self.superseded = 0   # offers replaced by a newer one before they were applied
 
     def offer(self, t_s: float, msg: dict) -> None:
-        """A decoded model message (``model_id`` an int): kept if newer than the one waiting."""
+        """A decoded model message (``model_id`` an int): kept if newer than the one waiting, or ``renumbered`` (a
+        restarted master's, or one that took the id guard over: its numbers are the ones that count now)."""
         if self._pending is not None:
-            if int(msg["model_id"]) <= int(self._pending["model_id"]):
+            if int(msg["model_id"]) <= int(self._pending["model_id"]) and not msg.get("renumbered"):
                 return  # not newer than the one waiting: nothing to change
             self.superseded += 1
         elif t_s - self._last_t < self.min_interval_s:

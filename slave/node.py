@@ -255,7 +255,10 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     model = slave.screen_model(t_rx, msg)  # the id guard and the terms, on every arrival
                     if model is not None:
                         # applied below, at most once a second (slave.model_gate)
-                        model_gate.offer(t_rx, {"model_id": int(msg["model_id"]), "model": model})
+                        # (renumbered: a restarted master's, or one that took the id guard over: applied though
+                        # its id is not above the current one)
+                        model_gate.offer(t_rx, {"model_id": int(msg["model_id"]), "model": model,
+                                                "renumbered": slave.model_renumbered})
                     elif slave.model_error.startswith(f"model {int(msg['model_id'])} refused"):  # at most 1/s
                         counts["model_refused"] += 1  # a term this slave does not know: current model kept
                         rt.log(f"slave {robot}: {slave.model_error}")
@@ -266,7 +269,7 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     if line:
                         rt.log(f"{who}: {line}")
             model_msg = model_gate.take(t)
-            if model_msg is not None and model_msg["model_id"] > slave.model_id:
+            if model_msg is not None and (model_msg["model_id"] > slave.model_id or model_msg["renumbered"]):
                 slave.set_model(model_msg["model"], model_msg["model_id"])
                 model_gate.applied(t)
                 rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")

@@ -113,9 +113,12 @@ class SlaveController:
         self._seq_guard = semantic.StepGuard("cmd.seq", semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ,
                                              takeover_s=semantic.SEQ_TAKEOVER_S)
         self._model_guard = semantic.StepGuard("model.model_id", semantic.MODEL_ID_MAX_STEP,
-                                               semantic.MODEL_ID_MAX_RATE_HZ)
+                                               semantic.MODEL_ID_MAX_RATE_HZ, takeover_s=semantic.MODEL_TAKEOVER_S,
+                                               takeover_n=semantic.MODEL_TAKEOVER_N,
+                                               takeover_gap_s=semantic.MODEL_TAKEOVER_GAP_S, repeats=True)
         self._model_guard.accept(0.0, 0)
         self._model_renumber = False  # a new master numbers its models again: its next model id is taken as it is
+        self.model_renumbered = False  # the model screened last is to be applied though its id is not above ours
         self.refusals: list[semantic.Refusal] = []  # drained by the node into its RejectCounter
         self.applied_seq = -1
         self.applied_t: float | None = None
@@ -174,11 +177,18 @@ class SlaveController:
         The node screens every arrival, so the id guard sees the whole stream (a legitimate burst of changes
         steps by one each), and only screened models wait in its rate gate (``slave.model_gate``)."""
         mid = int(msg["model_id"])
+        self.model_renumbered = False
         if self._model_renumber and mid != self.model_id:
             self._model_renumber = False
             self._model_guard.reset()
+            self.model_renumbered = mid < self.model_id
         elif mid <= self.model_id:
-            return None
+            resync = self._model_guard.older(t_s, mid)
+            if resync is None:
+                return None
+            # a flood of model ids stopped and the master's own (re-published once a second) took the guard over
+            self._refuse(resync)
+            self.model_renumbered = True
         why = self._model_guard.check(t_s, mid)
         if why is not None:
             self._refuse(why)

@@ -285,6 +285,8 @@ def master_run(args) -> int:
         except ValueError as e:
             print(f"teleop master: error: --model: {e}", file=sys.stderr)
             return 2
+    if model_msg is None:
+        model_msg = master.announced_model()  # its own model, announced all the same (master_node.serve)
     if args.console is not None and not 0 <= args.console <= 65535:
         print(f"teleop master: error: --console must be a port 0..65535, got {args.console}", file=sys.stderr)
         return 2

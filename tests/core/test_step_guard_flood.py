@@ -227,3 +227,52 @@ def test_forged_send_times_in_a_flood_do_not_leave_the_masters_commands_late_for
     first = taken.index(True)
     assert first <= semantic.SEQ_TAKEOVER_S * 100 + 1 and all(taken[first:]), (first, taken.count(True))
     assert s.transit_restores >= 1  # (the flood's own plausible ones restore it too, while it lasts)
+
+
+def test_after_a_flood_of_model_ids_the_masters_announced_model_takes_over_again():
+    """The master re-publishes its model once a second (master/node.py); a flood of model ids stepping by the bound
+    ratcheted the slave's id past it, and its model (and the params it answers) was lost for good."""
+    from slave.model_gate import ModelGate
+
+    s = SlaveController(SlaveParams(), 0.001)
+    gate = ModelGate()
+
+    def offer(t, mid, terms):
+        model = s.screen_model(t, {"model_id": mid, "terms": terms})
+        if model is not None:
+            gate.offer(t, {"model_id": mid, "model": model, "renumbered": s.model_renumbered})
+
+    def apply(t):  # what slave/node.py does each period
+        m = gate.take(t)
+        if m is not None and (m["model_id"] > s.model_id or m["renumbered"]):
+            s.set_model(m["model"], m["model_id"])
+            gate.applied(t)
+
+    mine = ["mass", "damping", "stiffness", "coulomb"]
+    offer(0.0, 1, mine)
+    apply(0.0)
+    assert s.model_id == 1
+    t = 0.0
+    for j in range(2000):  # 2 s of flood at 1 kHz: ids by the bound, another model
+        t = 1.0 + j * 0.001
+        offer(t, s._model_guard.last + semantic.MODEL_ID_MAX_STEP, ["mass", "damping"])
+        apply(t)
+        if j % 1000 == 0:
+            offer(t, 1, mine)  # the master's announcement, refused meanwhile
+    assert s.model_id > 1000 and s.model.specs == ["mass", "damping"]
+    back = None
+    for i in range(10):  # the flood stopped: the master announces its model once a second
+        t = 3.0 + i
+        offer(t, 1, mine)
+        for k in range(10):
+            apply(t + k * 0.1)
+        if back is None and s.model_id == 1:
+            back = t
+    assert back is not None and s.model.specs == mine
+    # 3 s with no id accepted and three announcements in a row; applied by the gate within its second
+    assert back - 3.0 <= semantic.MODEL_TAKEOVER_S + 1.0, back
+    assert [r.fault for r in s.drain_refusals()].count(semantic.SEQ_RESYNC) == 1
+    # and the announcements of the current model after that cost nothing (refused as not newer, no resync)
+    for i in range(10):
+        offer(20.0 + i, 1, mine)
+    assert not [r for r in s.drain_refusals() if r.fault == semantic.SEQ_RESYNC] and s.model_id == 1

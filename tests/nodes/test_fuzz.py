@@ -322,7 +322,9 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
         return n_exact + n_lossy - rejected["total"]
     lost = {"slave": check(ss["rejected"], SLAVE_KEYS, "slave"), "master": check(ms["rejected"], ("state", "params"),
                                                                                   "master")}
-    assert ss["inbox_dropped"] == 0 and ss["counts"]["cmd_rx"] > 100 and ss["counts"]["model_rx"] == 0
+    # the only models decoded are the master's own, announced once a second (none of the fuzz is decodable)
+    assert ss["inbox_dropped"] == 0 and ss["counts"]["cmd_rx"] > 100
+    assert ss["counts"]["model_rx"] <= ms["counts"]["model_sent"], (ss["counts"], ms["counts"])
     # the master's frames go to its vision worker: each is rejected there, or overwritten in its one-frame ring by
     # a newer one (newest first); counted either way
     v = ms["vision"]
