@@ -237,6 +237,7 @@ class VisionWorker:
         # counters (each written by one thread, read by anyone)
         self.frames_rx = 0          # offered by the subscriber
         self.ring_dropped = 0       # overwritten in the ring before the worker took them
+        self.oversize = 0           # over wire.MAX_PAYLOAD_BYTES["frame"]: refused by length, never copied
         self.frames_processed = 0   # handed to the core
         self.results = 0            # frames that gave an overlay
         self.restarts = 0           # child processes started again after one died
@@ -253,8 +254,16 @@ class VisionWorker:
 
     # ---- the subscriber's thread ------------------------------------------------------
     def callback(self, sample) -> None:
-        """What to give ``declare_subscriber`` for ``teleop/<robot>/frame``."""
-        self.offer(self._clock(), sample.payload.to_bytes())
+        """What to give ``declare_subscriber`` for ``teleop/<robot>/frame``: a payload over the frame limit is
+        refused by its length (``ZBytes.__len__``, no copy) before anything copies it (issue 13)."""
+        payload = sample.payload
+        n = len(payload)
+        if n > wire.MAX_PAYLOAD_BYTES["frame"]:
+            with self._cond:
+                self.frames_rx += 1
+                self.oversize += 1
+            return
+        self.offer(self._clock(), payload.to_bytes())
 
     def offer(self, t_rx: float, payload: bytes) -> None:
         with self._cond:
@@ -433,10 +442,11 @@ class VisionWorker:
         dropped = dict(c.get("frames_dropped", {}))
         return {
             "mode": self.mode, "frames_rx": self.frames_rx, "frames_processed": self.frames_processed,
-            "ring_dropped": self.ring_dropped, "wire_rejected": c.get("wire_rejected", 0),
+            "ring_dropped": self.ring_dropped, "wire_rejected": c.get("wire_rejected", 0) + self.oversize,
+            "oversize": self.oversize,
             "errors": c.get("errors", 0), "restarts": self.restarts,
             "frames_ok": c.get("frames_ok", 0), "frames_dropped": dropped,
-            "frames_dropped_total": sum(dropped.values()) + c.get("wire_rejected", 0),
+            "frames_dropped_total": sum(dropped.values()) + c.get("wire_rejected", 0) + self.oversize,
             "misses": c.get("misses", {}), "overlays": self.results,
             "vision_estimate_m": c.get("vision_estimate_m"), "vision_updates": self.positions_applied,
             "first_correction_t_s": c.get("first_correction_t_s"),
