@@ -280,7 +280,8 @@ class Console:
         except ValueError:
             self.server.server_close()
             raise
-        self.url = self.guard.url(f"http://{host}:{self.port}/")
+        self.base_url = f"http://{host}:{self.port}/"  # without the token: what stats files and reports show
+        self.url = self.guard.url(self.base_url)        # with it: printed once at start, for the operator
         self._threads = [threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.25},
                                           name="console-http", daemon=True),
                          threading.Thread(target=self._pump, name="console-pump", daemon=True)]

@@ -302,7 +302,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
                                                "series_dropped_rows": series.dropped},
         "vision": vision_summary,
         "console": None if console is None else {
-            "url": console.url, "requests": console.requests_served, "model_requests": console.model_requests,
+            "url": console.base_url, "token_required": console.guard.token is not None,  # never the token itself
+            "requests": console.requests_served, "model_requests": console.model_requests,
             "drive_requests": console.drive_requests, "page_takeovers": operator.takeovers,
             "diagnoses": None if diag is None else diag.runs},
     }

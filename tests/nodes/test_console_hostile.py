@@ -110,11 +110,19 @@ def test_the_master_beyond_loopback_prints_a_url_with_its_token_and_refuses_a_ba
     assert r.returncode == 2 and "--console-allow-host" in r.stderr and "Traceback" not in r.stderr, r.stderr
     with nodes() as ns:
         m = Node("master", ["--robot", robot_id("ct"), "--console", "0", "--console-bind", "0.0.0.0",
-                            "--console-allow-host", "teleop.lab", "--status-every", "0"], tmp_path)
+                            "--console-allow-host", "teleop.lab", "--status-every", "0.2", "--stats",
+                            str(tmp_path / "master.json")], tmp_path)
         ns.append(m)
         m.wait_for("console on ")
         line = m.lines("console on ")[0]
         assert "?token=" in line and len(line.split("?token=")[1].strip()) >= 24
+        tok = line.split("?token=")[1].strip()
+        m.wait_for(" f_v ", 20.0)  # status lines ran meanwhile
+        assert m.interrupt() == 0
+        # printed once, for the operator; in no other log line, and not in the stats file (issue 13, leftover (c))
+        assert m.text().count(tok) == 1, [ln for ln in m.text().splitlines() if tok in ln]
+        stats = (tmp_path / "master.json").read_text()
+        assert tok not in stats and '"token_required": true' in stats
 
 
 def _threads():
