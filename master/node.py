@@ -101,7 +101,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
 
     ``operator`` is stepped with the loop's time (``SimulatedOperator``, or a device driver with the same
     ``step(t_s, f_felt_N)``); ``rec`` (an open ``Recorder``, or None) takes every message; ``model_msg`` (from
-    ``master.change_model``) asks the slave for a model and is re-published every second.
+    ``master.change_model``, or ``master.announced_model()``: the CLI always passes one) asks the slave for a model
+    and is re-published every second.
     """
     robot = opts.robot
     dt = opts.dt_s
@@ -301,7 +302,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
                                                "series_dropped_rows": series.dropped},
         "vision": vision_summary,
         "console": None if console is None else {
-            "url": console.url, "requests": console.requests_served, "model_requests": console.model_requests,
+            "url": console.base_url, "token_required": console.guard.token is not None,  # never the token itself
+            "requests": console.requests_served, "model_requests": console.model_requests,
             "drive_requests": console.drive_requests, "page_takeovers": operator.takeovers,
             "diagnoses": None if diag is None else diag.runs},
     }
