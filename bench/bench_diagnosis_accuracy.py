@@ -19,6 +19,11 @@ that seed, so a record is the same in every run whatever ``--jobs``:
   bounces), every library effect and the four outside ones.
 * ``holdout``: ``tests/helpers/gen_holdout.py``; the HOLD-OUT: read only its aggregate
   line, never its records, while tuning (see its docstring).
+* ``mujoco`` (only when named; not in the default list): ``tests/helpers/gen_mujoco.py``,
+  the MuJoCo physics engine (probe on a position actuator, block on a sprung
+  slide joint, the engine's soft contact), every library effect and the four
+  outside ones; a second HOLD-OUT, never tuned on. Skipped with one line when
+  ``mujoco`` is not installed (``pip install -e '.[mujoco]'``).
 
 Cases: effect-free, one library effect, two, three (distinct, drawn uniformly
 among what the generator can inject), or one outside-library effect
@@ -108,7 +113,7 @@ from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 from common.app import lockstep as SIM  # noqa: E402
 from common.app import scenario as S  # noqa: E402
-from tests.helpers import csvgen, gen_holdout, gen_impact  # noqa: E402
+from tests.helpers import csvgen, gen_holdout, gen_impact, gen_mujoco  # noqa: E402
 
 LIB = ("coulomb", "stribeck", "hunt_crossley", "cubic_stiffness", "quadratic_damping", "preload", "force_delay",
        "contact_position")
@@ -126,6 +131,7 @@ GEN_EFFECTS = {
                 "contact_position"), ("layered", "drift")),
     "impact": (LIB, OUTSIDE),
     "holdout": (LIB, OUTSIDE),
+    "mujoco": (LIB, OUTSIDE),
 }
 ALL_GENERATORS = ("sim", "csvgen", "impact", "holdout")
 
@@ -267,7 +273,13 @@ def make_holdout(rng, seed, effects):
     return r.t, r.x, r.f, dict(r.main), scale, {"noise_N": r.params["noise_N"]}
 
 
-MAKERS = {"sim": make_sim, "csvgen": make_csvgen, "impact": make_impact, "holdout": make_holdout}
+def make_mujoco(rng, seed, effects):
+    r = gen_mujoco.generate(effects, seed=int(seed % 2**31))
+    return r.t, r.x, r.f, dict(r.main), dict(r.scale), {"noise_N": r.params["noise_N"]}
+
+
+MAKERS = {"sim": make_sim, "csvgen": make_csvgen, "impact": make_impact, "holdout": make_holdout,
+          "mujoco": make_mujoco}
 
 
 # ---------------------------------------------------------------------------
@@ -598,7 +610,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300, help="records (default 300)")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--generators", default=",".join(ALL_GENERATORS), help="comma-separated: " + ", ".join(ALL_GENERATORS))
+    ap.add_argument("--generators", default=",".join(ALL_GENERATORS), help="comma-separated: " + ", ".join(MAKERS) + " (default: all but mujoco)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (1 or 2; the machine is shared)")
     ap.add_argument("--json", metavar="FILE", default=None, help="write summary and per-record results here")
     ap.add_argument("--no-peers", action="store_true", help="skip SysIdentPy and pysindy")
@@ -631,7 +643,12 @@ def main(argv=None) -> int:
     gens = [g.strip() for g in a.generators.split(",") if g.strip()]
     for g in gens:
         if g not in MAKERS:
-            ap.error(f"--generators: unknown {g!r}; known: {', '.join(ALL_GENERATORS)}")
+            ap.error(f"--generators: unknown {g!r}; known: {', '.join(MAKERS)}")
+    if "mujoco" in gens and not gen_mujoco.available():
+        print("mujoco not installed (pip install -e '.[mujoco]'): generator mujoco skipped", file=sys.stderr)
+        gens = [g for g in gens if g != "mujoco"]
+        if not gens:
+            return 0
     if not 1 <= a.jobs <= 2:
         ap.error("--jobs: 1 or 2")
     peers = {} if a.no_peers else peers_available()
