@@ -12,7 +12,11 @@ MuJoCo's own soft-contact solver, not from equations written here:
   (condim 1), solref drawn as a natural frequency ω = 600–1100 rad/s per unit
   effective mass and a damping ratio 0.1–0.35 (time constant 1/(ω·ratio)), so
   each touch is an engine impact that rings (≈ 100–200 Hz) and fast presses
-  kick the light block ahead of the probe (bounce, re-contact).
+  kick the light block ahead of the probe (bounce, re-contact). solimp's
+  impedance is 0.4–0.6: with 0.9–0.97 the contact's static stiffness
+  (∝ d/(1−d)) is ~20× its dynamic one and holds fell into a 250 Hz limit cycle
+  on 7 of 12 seeds at this step (0 of 12 at 0.4–0.6); the contact's series
+  compliance stays under 0.6 % of the block's spring.
 * **Block**: its own body of mass m_o on a slide joint with the joint's spring
   k, damping b (``stiffness``/``damping``, ``springref`` 0 at x_r). The force
   sensor is MuJoCo's ``touch`` sensor on the probe: the contact's normal force.
@@ -23,7 +27,9 @@ MuJoCo's own soft-contact solver, not from equations written here:
 Effects, through the engine where it has them:
 
 * ``coulomb``: the block joint's ``frictionloss`` F_c (MuJoCo's dry-friction
-  constraint: the block sticks where its spring cannot beat F_c).
+  constraint, made stiff: solreffriction 2 ms, solimpfriction 0.99; the block
+  sticks where its spring cannot beat F_c, measured up to ≈ 0.9·F_c, and
+  creeps below 0.1 mm/s there: the constraint is soft).
 * ``contact_position``: before each press the block's stop (joint range) is
   moved to u_j = 0.3–1·u_max (u_max ≤ 1.5 mm) inside its spring's rest: the block waits there,
   spring loaded, and is touched away from the rest x_r of its force law.
