@@ -62,11 +62,15 @@ def overrides_from(args) -> dict:
     return o
 
 
-def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None) -> dict:
-    """Run one scenario and write its outputs to ``out``; returns metrics."""
+def simulate(sc, out: Path | None, *, eq1_sign: float = -1.0, plots: bool = True, progress=None, result=None) -> dict:
+    """Run one scenario and write its outputs to ``out``; returns metrics.
+
+    ``result``: a ``lockstep.run(sc, eq1_sign=eq1_sign)`` already made for this very scenario (the tests read one
+    run's metrics and its raw logs without simulating it twice); None runs it here.
+    """
     from common.app.lockstep import run
 
-    r = run(sc, progress=progress, eq1_sign=eq1_sign)
+    r = run(sc, progress=progress, eq1_sign=eq1_sign) if result is None else result
     m, aligned = metrics_mod.compute(
         delay_s=sc.link.delay_s, duration_s=sc.duration_s, correction=sc.correction, master=r.master, slave=r.slave,
         sent_t=r.sent_t, window_s=sc.sals.window * sc.dt_s, params=r.final_params, truth=r.truth,

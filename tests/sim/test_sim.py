@@ -13,9 +13,20 @@ from tests.helpers import TEELOP
 
 
 @pytest.fixture(scope="module")
-def paper():
-    return {c: simulate(scenario.load("paper", {"correction": c}), None, plots=False)
-            for c in ("full", "geometric", "none", "direct")}
+def paper_full():
+    """One lock-step run of the paper scenario as shipped (full correction): its metrics and its raw logs are read by
+    several tests below, so it is simulated once (~5 s)."""
+    sc = scenario.load("paper")
+    return sc, run(sc)
+
+
+@pytest.fixture(scope="module")
+def paper(paper_full):
+    sc, r = paper_full
+    out = {"full": simulate(sc, None, plots=False, result=r)}
+    out.update({c: simulate(scenario.load("paper", {"correction": c}), None, plots=False)
+                for c in ("geometric", "none", "direct")})
+    return out
 
 
 def test_full_correction_beats_geometric_beats_none_at_15_s_delay(paper):
@@ -39,9 +50,8 @@ def test_warm_up_is_reported_separately_and_is_the_same_window_for_every_mode(pa
     assert paper["full"]["force_rms_error_warmup_N"] > paper["full"]["force_rms_error_N"]
 
 
-def test_sals_recovers_stiffness_within_2_and_damping_within_10_percent():
-    sc = scenario.load("paper")
-    r = run(sc)
+def test_sals_recovers_stiffness_within_2_and_damping_within_10_percent(paper_full):
+    sc, r = paper_full
     truth = r.truth
     assert r.final_params_valid
     assert abs(r.final_params["stiffness"] / truth["stiffness"] - 1) < 0.02
@@ -109,7 +119,11 @@ def test_every_shipped_scenario_loads_and_each_hidden_effect_has_one():
 
 
 def test_delay_override_reaches_30_s_and_the_link_holds_delay_times_rate():
-    sc = scenario.load("paper", {"link.delay_s": 30.0, "duration_s": 70.0})
+    # 45 s: the link is full (30 s of commands in flight) from t = 30 s on, and the slave has made 2 contacts by
+    # t = 45 s (1 is needed; 70 s gave 4): what is checked below holds with a contact to spare
+    sc = scenario.load("paper", {"link.delay_s": 30.0, "duration_s": 45.0})
     r = run(sc)
-    assert r.stats["m2s"]["max_held"] <= 30.0 * sc.link.cmd_rate_hz + 2
+    held = 30.0 * sc.link.cmd_rate_hz
+    assert held <= r.stats["m2s"]["max_held"] <= held + 2     # it does reach 30 s in flight, and holds no more
+    assert r.stats["m2s"]["delivered"] == r.stats["m2s"]["offered"] - r.stats["m2s"]["held"]
     assert r.stats["contact_episodes"] >= 1 and r.stats["sals_samples"] > 0
