@@ -12,8 +12,11 @@ from tests.helpers import TEELOP
 @pytest.fixture(scope="module")
 def cam_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cam")
-    p = subprocess.run([str(TEELOP), "sim", "--scenario", "quick", "--duration", "30", "--camera", "--out", str(out),
-                        "--quiet"], capture_output=True, text=True, timeout=300)
+    # 20 s: 190 frames arrive (> 100 needed) and 100 are overlaid after the correction (> 5 needed), the overlay error
+    # falls to 0.008x (< 0.2x); 30 s gave the same figures with 100 frames more. No plots: `teleop sim`'s plots and
+    # page are checked in test_sim.py, the camera's own outputs (recording, stills) are written without them.
+    p = subprocess.run([str(TEELOP), "sim", "--scenario", "quick", "--duration", "20", "--camera", "--out", str(out),
+                        "--quiet", "--no-plots"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     return out, json.loads((out / "metrics.json").read_text())
 
