@@ -22,3 +22,19 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if Path(str(item.fspath)).resolve().is_relative_to(HERE / "nodes"):
             item.add_marker(pytest.mark.network)
+
+
+@pytest.fixture(scope="session")
+def shared_demo(tmp_path_factory):
+    """`teleop demo` at 1 s one way for 25 s and `teleop sim` on the same scenario, run once for the session: the
+    demo test (tests/nodes/test_nodes.py) checks this run and the container tests (tests/nodes/test_compose.py)
+    compare theirs with it. (out, robot, demo metrics, sim metrics)"""
+    from common.app import scenario as scenario_mod
+    from common.app.sim_cmd import simulate
+    from tests.helpers.nodes import DEMO_DELAY_S, DEMO_DURATION_S, robot_id, run_demo
+
+    out = tmp_path_factory.mktemp("shared-demo") / "demo"
+    robot = robot_id("demo")
+    m = run_demo(out, robot)
+    sc = scenario_mod.load("paper", {"link.delay_s": DEMO_DELAY_S, "duration_s": DEMO_DURATION_S})
+    return out, robot, m, simulate(sc, None, plots=False)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import sys
 import time
 import uuid
 from contextlib import contextmanager
@@ -22,6 +23,23 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def robot_id(tag: str) -> str:
     return f"{tag}-{uuid.uuid4().hex[:8]}"
+
+
+# The demo run that tests/nodes/test_nodes.py checks against `teleop sim` and tests/nodes/test_compose.py compares
+# the containers with: the paper scenario at 1 s one way for 25 s, no camera hold, no console. One run (the session
+# fixture ``shared_demo`` in tests/conftest.py) serves both.
+DEMO_DELAY_S = 1.0
+DEMO_DURATION_S = 25.0
+
+
+def run_demo(out: Path, robot: str) -> dict:
+    """`teleop demo` on that scenario into ``out`` (a process, as a user runs it); its metrics.json."""
+    cmd = [sys.executable, "-m", "common.app.cli", "demo", "--delay", f"{DEMO_DELAY_S:g}", "--duration",
+           f"{DEMO_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--robot", robot,
+           "--frames", "0", "--no-console"]  # the same run as the sim's: no camera hold (tested in test_master_vision)
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return json.loads((Path(out) / "metrics.json").read_text())
 
 
 class Proc(NodeProcess):

@@ -15,9 +15,10 @@ venv, the offline Debian base when python:3.11-slim cannot be pulled), the
 three containers run a short scenario with ``compose up``, plain and over
 mutual TLS with access control, and the report of each
 (``teleop demo --report-only``) agrees with ``teleop demo`` on the same
-scenario. Time: 2-4 min with the base image made (3 runs of 25 s, start-up
-and reports; a run whose loops missed > 20 % of their periods is repeated
-once); the first time on a machine add 3-4 min for the base (debootstrap)
+scenario. Time: 2-4 min with the base image made (2 compose runs of 25 s
+and the `teleop demo` run they are compared with, which the demo's own test
+in test_nodes.py shares; start-up and reports; a run whose loops missed
+> 20 % of their periods is repeated once); the first time on a machine add 3-4 min for the base (debootstrap)
 and 1-2 min for the image.
 """
 
@@ -36,6 +37,7 @@ from pathlib import Path
 import pytest
 
 from common.app.cli import build_parser
+from tests.helpers.nodes import DEMO_DELAY_S, DEMO_DURATION_S, robot_id, run_demo
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -253,8 +255,9 @@ def test_the_offline_base_is_made_from_the_bookworm_mirror_apt_already_uses(tmp_
 # ---------------------------------------------------------------------------
 # run for real: a Docker engine, the image as `make image` builds it, compose up
 
-RUN_DELAY_S = 1.0
-RUN_DURATION_S = 25.0
+# the scenario of `teleop demo`'s own test (tests/nodes/test_nodes.py): its run is the reference here (shared_demo)
+RUN_DELAY_S = DEMO_DELAY_S
+RUN_DURATION_S = DEMO_DURATION_S
 IMAGE = "teleop-vpm:latest"  # what make image tags and the compose files run
 # The demo's own tolerance against the deterministic `teleop sim` (FORCE_RMS_TOLERANCE_* in the demo's test,
 # tests/nodes/test_nodes.py): a networked run lands within 0.15 N of the simulation's force RMS error (or 50 % of it).
@@ -349,22 +352,15 @@ def _sample(run, what: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def demo_reference(tmp_path_factory):
-    """`teleop demo` on the scenario the containers run, and `teleop sim` on it."""
-    from common.app import scenario as scenario_mod
-    from common.app.sim_cmd import simulate
-
-    def run():
-        out = tmp_path_factory.mktemp("demo")
-        p = subprocess.run([sys.executable, "-m", "common.app.cli", "demo", "--delay", f"{RUN_DELAY_S:g}", "--duration",
-                            f"{RUN_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--frames", "0",
-                            "--no-console"], cwd=ROOT, capture_output=True, text=True, timeout=180)
-        assert p.returncode == 0, p.stdout + p.stderr
-        return json.loads((out / "metrics.json").read_text())
-
-    demo = _sample(run, "teleop demo")
-    sc = scenario_mod.load("paper", {"link.delay_s": RUN_DELAY_S, "duration_s": RUN_DURATION_S})
-    return demo, simulate(sc, None, plots=False)
+def demo_reference(engine, request, tmp_path_factory):
+    """`teleop demo` on the scenario the containers run, and `teleop sim` on it: the session's run of the demo's
+    own test (tests/conftest.py), repeated here once if its loops were overloaded. Asked for only once the engine
+    is there (a session fixture named as an argument would be set up before ``engine`` could skip)."""
+    _, _, demo, sim = request.getfixturevalue("shared_demo")
+    if _overloaded(demo):
+        print(f"\nteleop demo: loops missed > {OVERLOADED_MISSED_PCT:g} % of their periods (machine busy): once more")
+        demo = run_demo(tmp_path_factory.mktemp("demo") / "demo", robot_id("demo"))
+    return demo, sim
 
 
 def _compose_run(engine, compose_file: str, out: Path, extra_env: dict | None = None) -> tuple[dict, str]:

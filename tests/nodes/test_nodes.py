@@ -8,7 +8,6 @@ own, and kills every process in a ``finally``.
 
 from __future__ import annotations
 
-import json
 import math
 import signal
 import subprocess
@@ -22,7 +21,7 @@ import pytest
 from common import wire
 from common.shell.recording import read_recording, recording_info
 from common.shell.zenoh_session import make_config
-from tests.helpers.nodes import ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
+from tests.helpers.nodes import DEMO_DELAY_S, ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
 from tests.helpers.faults import loop_slack_s
 
 zenoh = pytest.importorskip("zenoh")
@@ -37,10 +36,8 @@ def _ep(port: int) -> str:
 # ---------------------------------------------------------------------------
 # the full demo path against the lock-step simulation
 
-DEMO_DELAY_S = 1.0
-DEMO_DURATION_S = 25.0
-# The demo and `teleop sim` run the same cores on the same scenario; what
-# differs is real time (late wake-ups, skipped periods, transport jitter of a
+# The run: the paper scenario at DEMO_DELAY_S = 1 s one way for DEMO_DURATION_S = 25 s (tests/helpers/nodes.py).
+# The demo and `teleop sim` run the same cores on the same scenario; what differs is real time (late wake-ups, skipped periods, transport jitter of a
 # few ms) and so the exact samples: the demo is one more sample of the same
 # random process. teleop sim's own spread on this scenario over seeds 1-4 is
 # 0.25-0.45 N at 25 s; we require the demo to land within 0.15 N of the sim's
@@ -50,21 +47,10 @@ FORCE_RMS_TOLERANCE_REL = 0.5
 
 
 @pytest.mark.slow
-def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_matches_teleop_sim(tmp_path):
-    from common.app import scenario as scenario_mod
-    from common.app.sim_cmd import simulate
-
-    out = tmp_path / "demo"
-    robot = robot_id("demo")
-    cmd = [sys.executable, "-m", "common.app.cli", "demo", "--delay", f"{DEMO_DELAY_S:g}", "--duration",
-           f"{DEMO_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots", "--robot", robot,
-           "--frames", "0", "--no-console"]  # the same run as the sim's: no camera hold (tested in test_master_vision)
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stdout + p.stderr
-    m = json.loads((out / "metrics.json").read_text())
-
-    sc = scenario_mod.load("paper", {"link.delay_s": DEMO_DELAY_S, "duration_s": DEMO_DURATION_S})
-    ref = simulate(sc, None, plots=False)
+def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_matches_teleop_sim(shared_demo):
+    # the run (tests/helpers/nodes.py: run_demo, DEMO_DELAY_S, DEMO_DURATION_S) and the sim on its scenario are
+    # made once for the session: tests/nodes/test_compose.py compares its containers with the same run
+    out, robot, m, ref = shared_demo
 
     # same keys as teleop sim (the demo adds its link and loop figures under "demo")
     assert set(ref) - {"sim_speed"} <= set(m), set(ref) - set(m)
