@@ -9,7 +9,9 @@ from common.app.sim_cmd import simulate
 def runs():
     out = {}
     for label, corr, sign in [("none", "none", -1.0), ("eq1", "geometric", -1.0), ("eq1_printed", "geometric", +1.0)]:
-        sc = scenario.load("quick", {"correction": corr, "duration_s": 25.0})
+        # 15 s (was 25): free-motion tracking errors at 15 s are those at 25 s to 0.1 % (none 1.001 mm, eq1 0.028x
+        # of none, printed sign 2.0x none and 71x eq1); the bounds below are 0.8 mm, 0.1x, 1.5x and 20x
+        sc = scenario.load("quick", {"correction": corr, "duration_s": 15.0})
         out[label] = simulate(sc, None, eq1_sign=sign, plots=False)
     return out
 
