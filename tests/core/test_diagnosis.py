@@ -350,6 +350,7 @@ def test_impact_spikes_at_contact_are_reported_and_left_out_of_the_fit():
     assert dg.fit.rms_error_N <= 1.2 * dg.noise_floor_N and dg.recommendation is None
 
 
+@pytest.mark.slow  # a 60 s lock-step run, then the diagnosis (~5 s): like tests/sim/test_diagnosis_sim.py
 def test_the_simulators_cubic_stiffness_scenario_is_diagnosed_as_cubic_stiffness(tmp_path, capsys):
     cli = pytest.importorskip("common.app.cli")
     pytest.importorskip("common.app.lockstep")

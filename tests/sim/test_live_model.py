@@ -5,6 +5,7 @@ from common.app import scenario
 from common.app.sim_cmd import simulate
 
 
+@pytest.mark.slow  # a 130 s paper-length run (~5 s): the error after the change needs a round trip and a window to settle
 def test_adding_the_hidden_coulomb_term_while_running_makes_the_force_error_fall():
     sc = scenario.load("coulomb", {"duration_s": 130.0, "model_change.add_effects": ["coulomb"],
                                    "model_change.at_s": 55.0})

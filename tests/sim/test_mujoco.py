@@ -206,8 +206,10 @@ def test_the_homography_also_calibrates_the_built_in_renderer_with_a_grid_target
 
 def test_teleop_sim_with_mujoco_frames_finds_the_block_and_the_overlay_error_falls():
     _gl_or_skip()
+    # 15 s (not _sim's 30): the block is localised from the first frames (correction at 1.4 s), and 50 frames are
+    # overlaid after it with 0.024x the error before (0.25x allowed); 30 s gave 0.025x over 200 frames
     m = _sim({"hardware.backend": "mujoco", "camera.enabled": True, "camera.width": 320, "camera.height": 240,
-              "operator.start_s": 3.0})
+              "operator.start_s": 3.0, "duration_s": 15.0})
     v = m["vision"]
     assert v["rest_position_error_m"] < 1e-3 < v["apriori_rest_position_error_m"]
     o = m["overlay_error_px"]
@@ -233,6 +235,7 @@ def _diagnose_mujoco(tmp_path, scene, **overrides):
     return json.loads(p.stdout)
 
 
+@pytest.mark.slow  # a 40 s MuJoCo run and a full `teleop diagnose` process (~5 s): beside tests/sim/test_diagnosis_sim.py
 def test_diagnosis_names_the_friction_added_to_the_mjcf(tmp_path):
     d = _diagnose_mujoco(tmp_path, SCENES / "rig_friction.xml")  # block joint frictionloss = 0.8 N
     assert d["recommendation"] == "coulomb"
@@ -241,6 +244,7 @@ def test_diagnosis_names_the_friction_added_to_the_mjcf(tmp_path):
     assert top["rms_error_N"] < 0.4 * d["rms_error_N"]
 
 
+@pytest.mark.slow  # a 40 s MuJoCo run and a full `teleop diagnose` process (~5 s): beside tests/sim/test_diagnosis_sim.py
 def test_diagnosis_names_a_hardening_spring_for_the_mjcf_end_stop(tmp_path):
     # a soft joint limit 14 mm in, stiffer past 7 N: the operator presses to 8-10 N, so the data reach it
     d = _diagnose_mujoco(tmp_path, SCENES / "rig_endstop.xml", **{"operator.targets_N": [8.0, 10.0, 9.0, 10.0, 8.0, 10.0]})
