@@ -38,3 +38,15 @@ def shared_demo(tmp_path_factory):
     m = run_demo(out, robot)
     sc = scenario_mod.load("paper", {"link.delay_s": DEMO_DELAY_S, "duration_s": DEMO_DURATION_S})
     return out, robot, m, simulate(sc, None, plots=False)
+
+
+@pytest.fixture(scope="session")
+def paper_full():
+    """One lock-step run of the paper scenario as shipped (full correction, 120 s), ``(scenario, SimResult)``: its
+    metrics and its raw logs are read by tests in tests/sim/test_sim.py and tests/sim/test_hostile_sim.py, so it
+    is simulated once a session (~5 s). Read it, never modify it."""
+    from common.app import scenario as scenario_mod
+    from common.app.lockstep import run
+
+    sc = scenario_mod.load("paper")
+    return sc, run(sc)

@@ -13,15 +13,7 @@ from tests.helpers import TEELOP
 
 
 @pytest.fixture(scope="module")
-def paper_full():
-    """One lock-step run of the paper scenario as shipped (full correction): its metrics and its raw logs are read by
-    several tests below, so it is simulated once (~5 s)."""
-    sc = scenario.load("paper")
-    return sc, run(sc)
-
-
-@pytest.fixture(scope="module")
-def paper(paper_full):
+def paper(paper_full):  # paper_full: tests/conftest.py
     sc, r = paper_full
     out = {"full": simulate(sc, None, plots=False, result=r)}
     out.update({c: simulate(scenario.load("paper", {"correction": c}), None, plots=False)
