@@ -12,30 +12,40 @@ from common.app.lockstep import run
 from tests.helpers import TEELOP
 
 
+def full_metrics(paper_full) -> dict:
+    sc, r = paper_full
+    return simulate(sc, None, plots=False, result=r)
+
+
 @pytest.fixture(scope="module")
 def paper(paper_full):  # paper_full: tests/conftest.py
-    sc, r = paper_full
-    out = {"full": simulate(sc, None, plots=False, result=r)}
+    """The paper run beside three other correction modes, 120 s each: ~14 s of lock-step, so the tests that compare
+    modes are marked slow (``make test`` runs them, ``make test-fast`` does not: issue 15 wants it ≤ 90 s); the
+    claims on the full correction alone read ``paper_full``, which the fast set has anyway."""
+    out = {"full": full_metrics(paper_full)}
     out.update({c: simulate(scenario.load("paper", {"correction": c}), None, plots=False)
                 for c in ("geometric", "none", "direct")})
     return out
 
 
+@pytest.mark.slow
 def test_full_correction_beats_geometric_beats_none_at_15_s_delay(paper):
     e = {c: paper[c]["force_rms_error_N"] for c in paper}
     assert paper["full"]["delay_s"] == 15.0
     assert e["full"] < e["geometric"] < e["none"]
 
 
-def test_full_correction_error_is_at_most_5_percent_of_the_peak_force(paper):
-    m = paper["full"]
+def test_full_correction_error_is_at_most_5_percent_of_the_peak_force(paper_full):
+    m = full_metrics(paper_full)
     assert m["force_rms_error_N"] <= 0.05 * m["force_peak_N"]
 
 
+@pytest.mark.slow
 def test_the_virtual_model_beats_reflecting_the_delayed_measured_force(paper):
     assert paper["direct"]["force_rms_error_N"] > 10 * paper["full"]["force_rms_error_N"]
 
 
+@pytest.mark.slow
 def test_warm_up_is_reported_separately_and_is_the_same_window_for_every_mode(paper):
     ends = {paper[c]["warmup_end_t_cmd_s"] for c in ("full", "geometric", "none")}
     assert len(ends) == 1
