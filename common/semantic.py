@@ -17,6 +17,7 @@ Plain code: time is an argument; no clock, no I/O.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import NamedTuple
 
 from . import wire
@@ -38,20 +39,20 @@ STATE_SEQ_MAX_RATE_HZ = 2000.0
 #: the same for commands at the slave (a master commands at most at its loop rate, 1 kHz)
 CMD_SEQ_MAX_STEP = 256
 CMD_SEQ_MAX_RATE_HZ = 2000.0
-#: takeover of a ratcheted sequence (StepGuard.older): the accepted stream silent this long, s, and this many values
-#: in a row of one older, consistent stream. Commands and states come at 100 Hz (master cmd_rate_hz, slave
-#: state_rate_hz): 16 of them are 0.16 s; 0.5 s of silence is 5 slave watchdogs (0.1 s) and the master's "no state"
-#: alarm (0.5 s), so a live sender (accepted at least every 10 ms) is never taken over. A candidate not extended for
-#: TAKEOVER_GAP_S (10 legitimate periods) makes room for another.
-SEQ_TAKEOVER_S = 0.5
+#: takeover of a ratcheted sequence (StepGuard.older): TAKEOVER_N values in a row of one older, consistent stream
+#: with at most TAKEOVER_ACCEPTED values accepted meanwhile: the accepted stream went quiet *relative to* the older
+#: one (a flood stopped, or slowed to a trickle), whatever the senders' rates (cmd_rate_hz, state_rate_hz: 0.1 Hz
+#: up). A live sender is accepted about once per value of a stream replayed at its own rate, so such a replay
+#: (accepted ~15 times per 16 of its values) never takes it over; only one TAKEOVER_N / TAKEOVER_ACCEPTED (8x)
+#: faster than the sender, i.e. a flood itself, can (and a replayed command stays late all the same, slave/servo.py).
+#: A candidate not extended by the next TAKEOVER_N older values makes room for another.
 SEQ_TAKEOVER_N = 16
-SEQ_TAKEOVER_GAP_S = 0.1
-#: the same for model ids: a master re-publishes its model once a second (master/node.py), so three of its
-#: announcements in a row (equal ids extend the stream) after 3 s with no id accepted take the guard over; a
-#: candidate not extended for 2.5 s (two announcements missed) makes room for another
-MODEL_TAKEOVER_S = 3.0
+SEQ_TAKEOVER_ACCEPTED = 2
+#: the same for model ids: a master re-publishes its model once a second (master/node.py): three announcements
+#: in a row (equal ids extend the stream) with no id accepted in between take the guard over; none accepted, so that
+#: an old model message replayed at the master's own rate never does
 MODEL_TAKEOVER_N = 3
-MODEL_TAKEOVER_GAP_S = 2.5
+MODEL_TAKEOVER_ACCEPTED = 0
 #: model ids: one per model change; a person or the live diagnosis changes the model a few times a minute
 MODEL_ID_MAX_STEP = 16
 MODEL_ID_MAX_RATE_HZ = 10.0
@@ -94,32 +95,37 @@ class StepGuard:
     (issue 13): the values refused as not newer go to :meth:`older`, which
     follows the one consistent stream among them (strictly increasing, bounded
     steps; with ``repeats``, equal values extend it too) and re-anchors
-    ``last`` on it once it has ``takeover_n`` values in a row *and* no value
-    was accepted for ``takeover_s`` (the flood stopped). A live sender is
-    accepted more often than that, so an old stream (a replayed recording, a
-    run reordered by the link) never takes it over; a single outlier never
-    has ``takeover_n`` values. ``takeover_s=None``: no takeover.
+    ``last`` on it once ``takeover_n`` of its values in a row came with at most
+    ``takeover_accepted`` values accepted meanwhile: the accepted stream went
+    quiet relative to it (the flood stopped or slowed to a trickle). No
+    silence time, so no assumption on the senders' rates. A live sender is
+    accepted once per value of an old stream replayed at its own pace, so such
+    a replay never takes it over; a single outlier or scattered junk never has
+    ``takeover_n`` consistent values. ``takeover=False``: no takeover.
     """
 
-    def __init__(self, name: str, max_step: int, max_rate_hz: float, takeover_s: float | None = None,
-                 takeover_n: int = SEQ_TAKEOVER_N, takeover_gap_s: float = SEQ_TAKEOVER_GAP_S,
+    def __init__(self, name: str, max_step: int, max_rate_hz: float, takeover: bool = False,
+                 takeover_n: int = SEQ_TAKEOVER_N, takeover_accepted: int = SEQ_TAKEOVER_ACCEPTED,
                  repeats: bool = False):
         self.name = name
         self.max_step = int(max_step)
         self.max_rate_hz = float(max_rate_hz)
-        self.takeover_s = None if takeover_s is None else float(takeover_s)
+        self.takeover = bool(takeover)
         self.takeover_n = max(2, int(takeover_n))
-        self.takeover_gap_s = float(takeover_gap_s)
+        self.takeover_accepted = max(0, int(takeover_accepted))
         self.repeats = bool(repeats)
         self.last: int | None = None
         self.last_t = 0.0
-        self.accepted_t: float | None = None  # when a value was last accepted (changed or not)
-        self._cand: tuple[int, float, int] | None = None  # the older stream followed: (last value, its time, count)
+        self.accepted_n = 0  # values accepted so far (changed or not): the clock the takeover counts with
+        self._cand: tuple[int, float] | None = None  # the older stream followed: (its last value, its time)
+        self._cand_acc: deque = deque(maxlen=self.takeover_n)  # accepted_n when each of its last values came
+        self._cand_miss = 0  # older values since it was last extended
         self.resyncs = 0
 
     def reset(self) -> None:
         self.last = None
         self._cand = None
+        self._cand_acc.clear()
 
     def check(self, t_s: float, value: int) -> Refusal | None:
         """None if ``value`` may follow the last accepted value at ``t_s``, else the refusal (nothing changes)."""
@@ -137,39 +143,40 @@ class StepGuard:
         if self.last is None or value != self.last:
             self.last = int(value)
             self.last_t = t_s
-        self.accepted_t = t_s
+        self.accepted_n += 1
 
     def older(self, t_s: float, value: int) -> Refusal | None:
         """``value`` (not above ``last``) was refused as not newer at ``t_s``. None: it stays refused. A
         :class:`Refusal` (``seq_resync``, to count): ``value`` takes over, the guard is re-anchored on it and the
         caller takes the message as the newest."""
-        if self.takeover_s is None or self.last is None:
+        if not self.takeover or self.last is None:
             return None
         value = int(value)
         if self.repeats and value == self.last:
-            self.accepted_t = t_s  # the accepted value again (a model re-published): its sender is alive
+            self.accepted_n += 1  # the accepted value again (a model re-published): its sender is alive
             return None
-        c = self._cand
-        if c is not None:
-            step = value - c[0]
-            bound = self.max_step + self.max_rate_hz * max(0.0, t_s - c[1])
-            if (step > 0 or (self.repeats and step == 0)) and step <= bound:
-                c = (value, t_s, c[2] + 1)
-            elif t_s - c[1] > self.takeover_gap_s:
-                c = (value, t_s, 1)  # the one followed went quiet: follow this one
-            else:
-                return None  # a value of neither stream: refused as it is
+        c, acc = self._cand, self._cand_acc
+        step = None if c is None else value - c[0]
+        if step is not None and (step > 0 or (self.repeats and step == 0)) \
+                and step <= self.max_step + self.max_rate_hz * max(0.0, t_s - c[1]):
+            self._cand_miss = 0  # extends the stream followed
+        elif c is None or self._cand_miss >= self.takeover_n:
+            acc.clear()  # (none followed, or the one followed went quiet: follow this one)
+            self._cand_miss = 0
         else:
-            c = (value, t_s, 1)
-        self._cand = c
-        silent = self.accepted_t is None or t_s - self.accepted_t >= self.takeover_s
-        if c[2] < self.takeover_n or not silent or value >= self.last:
+            self._cand_miss += 1
+            return None  # a value of neither stream: refused as it is
+        self._cand = (value, t_s)
+        acc.append(self.accepted_n)
+        if len(acc) < self.takeover_n or self.accepted_n - acc[0] > self.takeover_accepted:
             return None
-        was, quiet = self.last, (math.inf if self.accepted_t is None else t_s - self.accepted_t)
-        self.last, self.last_t, self.accepted_t, self._cand = value, t_s, t_s, None
+        was, meanwhile = self.last, self.accepted_n - acc[0]
+        self.last, self.last_t, self._cand = value, t_s, None
+        self.accepted_n += 1
+        acc.clear()
         self.resyncs += 1
-        return Refusal(SEQ_RESYNC, f"{self.name}: {c[2]} values in a row from {value} below the last accepted {was}, "
-                                   f"none accepted for {quiet:.2f} s: following them (a flood stopped?)")
+        return Refusal(SEQ_RESYNC, f"{self.name}: {self.takeover_n} values in a row from {value} below the last "
+                                   f"accepted {was}, {meanwhile} accepted meanwhile: following them (a flood stopped?)")
 
 
 def state_problem(msg: dict, servo) -> tuple[str, str] | None:

@@ -123,7 +123,7 @@ class MasterController:
         # semantic checks after decoding (master/semantic.py): refusals wait here for the node to count and log
         self.refusals: list[tuple[str, semantic.Refusal]] = []
         self._state_seq_guard = semantic.StepGuard("state.seq", semantic.STATE_SEQ_MAX_STEP,
-                                                   semantic.STATE_SEQ_MAX_RATE_HZ, takeover_s=semantic.SEQ_TAKEOVER_S)
+                                                   semantic.STATE_SEQ_MAX_RATE_HZ, takeover=True)
         self._answer_guard = semantic.StepGuard("state.cmd_seq", semantic.CMD_SEQ_MAX_STEP,
                                                 semantic.CMD_SEQ_MAX_RATE_HZ)
         self._expected_model: Model = beliefs.model  # the terms the slave estimates: model_id 0, then change_model

@@ -84,7 +84,16 @@ class SlaveParams:
     transit_drift: float = 1e-3    # s per s the best-transit baseline may rise by itself (clock-rate drift)
     rebaseline_s: float = 2.0      # late commands arriving without a break this long: the link's delay grew
     rebaseline_max_s: float = 5.0  # ... by at most this much: commands later still (a replayed recording) stay late
-    trust_after_s: float = 0.2     # a baseline that stood this long with no command refused (old, jump, late) is trusted
+    trust_after_s: float = 0.2     # a baseline that stood this long with nothing contradicting it is trusted
+    trust_keep_s: float = 60.0     # trusted baselines of this long back are kept to come back to (the highest)
+
+
+def _specs(terms) -> list:
+    """The term specs as a Model writes them (``hunt_crossley`` -> ``hunt_crossley(n=1.5)``), or as given."""
+    try:
+        return list(Model(list(terms)).specs)
+    except ValueError:
+        return list(terms)
 
 
 class SlaveController:
@@ -111,11 +120,11 @@ class SlaveController:
         # bounded steps (common/semantic.py): one cmd.seq or model_id of 2^63-1 must not make every later one old
         # ... nor a flood of them for good: an older consistent stream takes a silent guard over (StepGuard.older)
         self._seq_guard = semantic.StepGuard("cmd.seq", semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ,
-                                             takeover_s=semantic.SEQ_TAKEOVER_S)
+                                             takeover=True)
         self._model_guard = semantic.StepGuard("model.model_id", semantic.MODEL_ID_MAX_STEP,
-                                               semantic.MODEL_ID_MAX_RATE_HZ, takeover_s=semantic.MODEL_TAKEOVER_S,
+                                               semantic.MODEL_ID_MAX_RATE_HZ, takeover=True,
                                                takeover_n=semantic.MODEL_TAKEOVER_N,
-                                               takeover_gap_s=semantic.MODEL_TAKEOVER_GAP_S, repeats=True)
+                                               takeover_accepted=semantic.MODEL_TAKEOVER_ACCEPTED, repeats=True)
         self._model_guard.accept(0.0, 0)
         self._model_renumber = False  # a new master numbers its models again: its next model id is taken as it is
         self.model_renumbered = False  # the model screened last is to be applied though its id is not above ours
@@ -132,12 +141,16 @@ class SlaveController:
         self._transit_base_t = 0.0
         self._late_since: float | None = None
         self._late_last = 0.0
-        # the baseline as it stood trust_after_s with no command refused: (base, its time), a snapshot waiting for
-        # that (until one is trusted: the first baseline), and when a command was last refused; a flood's forged
-        # send times lower the baseline, never these
-        self._trusted: tuple[float, float] | None = None
+        # baselines that stood trust_after_s with nothing contradicting them (a late command, a seq jump, a
+        # number far below the last: see _contradicted), as (trusted at, base, its time), those of the last
+        # trust_keep_s and the newest; the snapshot waiting for that (taken every trust_after_s); the first baseline
+        # (the one to come back to while none is trusted); when the baseline was last contradicted; when a
+        # sequence takeover last let an older stream in. A flood's forged send times lower the baseline, not these.
+        self._trusted: deque = deque()
         self._snap: tuple[float, float, float] | None = None  # (taken at, base, its time)
-        self._refused_t = -math.inf
+        self._first: tuple[float, float] | None = None
+        self._contra_t = -math.inf
+        self._resync_t = -math.inf
         self.transit_restores = 0
         self.late_commands = 0
         self.transit_rebases = 0
@@ -178,11 +191,15 @@ class SlaveController:
         steps by one each), and only screened models wait in its rate gate (``slave.model_gate``)."""
         mid = int(msg["model_id"])
         self.model_renumbered = False
-        if self._model_renumber and mid != self.model_id:
+        if self._model_renumber and (mid != self.model_id or _specs(msg["terms"]) != list(self.model.specs)):
+            # a restarted master's model, whatever its id: also one of the same id with other terms (two masters
+            # with their own --model, or their scenario's model at id 0, both number from the start)
             self._model_renumber = False
             self._model_guard.reset()
-            self.model_renumbered = mid < self.model_id
+            self.model_renumbered = mid <= self.model_id
         elif mid <= self.model_id:
+            if self._model_renumber:
+                self._model_renumber = False  # the restarted master announced the model already estimated
             resync = self._model_guard.older(t_s, mid)
             if resync is None:
                 return None
@@ -225,30 +242,36 @@ class SlaveController:
         self._pending = None
         self._transit_base = None  # its clock is another one: form the baseline again
         self._late_since = None
-        self._trusted = self._snap = None
+        self._trusted.clear()
+        self._snap = self._first = None
+        self._resync_t = -math.inf
 
     # ---- commands -------------------------------------------------------------
     def on_command(self, t_s: float, msg: dict) -> bool:
         """A decoded ``cmd`` message arrived at t_s. Returns False if stale."""
         seq = int(msg["seq"])
         if seq <= self.last_seq:
-            self._refused_t = t_s
+            if self.last_seq - seq > semantic.CMD_SEQ_MAX_STEP:
+                # far below the last: not a duplicate or a reorder but a stream the sequence was ratcheted past
+                # (a flood), or a replay; a plain duplicate or reorder contradicts nothing
+                self._contra_t = t_s
             resync = self._seq_guard.older(t_s, seq)
             if resync is None:
                 self.stale_commands += 1
                 return False
             self._refuse(resync)  # a flood that ratcheted the sequence stopped: the older stream is followed
+            self._resync_t = t_s
         else:
             why = self._seq_guard.check(t_s, seq)
             if why is not None:  # refused before it counts as seen: the next legitimate command is still fresh
-                self._refused_t = t_s
+                self._contra_t = t_s
                 self._refuse(why)
                 return False
             self._seq_guard.accept(t_s, seq)
         self.last_seq = seq  # a late command is still seen: anything numbered below it is older still
         t_sent = msg.get("t")
         if t_sent is not None and not self._fresh(t_s, float(t_sent)):
-            self._refused_t = t_s
+            self._contra_t = t_s
             self.late_commands += 1
             return False
         self.last_cmd_rx_t = t_s
@@ -281,42 +304,54 @@ class SlaveController:
             self._late_since = None
             self._trust(t_rx_s)
             return True
-        trusted = self._trusted
-        ref = trusted if trusted is not None else (None if self._snap is None else self._snap[1:])
+        # late only against a baseline lowered below one trusted lately (or, none trusted yet, the first), by more
+        # than the tolerance: forged send times (a flood) lowered it and this command is on time for the link as
+        # it stood; that baseline comes back. Its drift allowance is capped (2 trust_after_s of drift): an old
+        # reference must not accept ever older commands (a backlog) as a run goes on.
+        ref = self._trusted[0][1:] if self._trusted else self._first  # the highest of them (see _trust)
         if ref is not None:
-            tb = ref[0] + self.p.transit_drift * max(0.0, t_rx_s - ref[1])
-            if tb > base and transit - tb <= limit:
-                # late only against a baseline lowered since the trusted one: forged send times (a flood) lowered
-                # it, this command is on time for the link as it stood; the trusted baseline comes back
+            tb = ref[0] + min(self.p.transit_drift * 2 * self.p.trust_after_s,
+                              self.p.transit_drift * max(0.0, t_rx_s - ref[1]))
+            if tb - base > limit and transit - tb <= limit:
                 self._transit_base, self._transit_base_t = ref
                 self._late_since = None
-                self._refused_t = t_rx_s  # the lowered baseline was contradicted: not one to trust
+                self._contra_t = t_rx_s  # the lowered baseline was contradicted: not one to trust
                 self.transit_restores += 1
                 return True
         if self._late_since is None or t_rx_s - self._late_last > self.p.watchdog_s:
             self._late_since = t_rx_s  # a new run of late commands
         self._late_last = t_rx_s
-        if t_rx_s - self._late_since >= self.p.rebaseline_s and (lag <= self.p.rebaseline_max_s or trusted is None):
+        # a run that began with a sequence takeover is an older stream let in (a replay, if the master is silent):
+        # followed as a slower link only if at most rebaseline_max_s late; any other run (the master's own
+        # commands on a new route, or after forged send times lowered the baseline) after rebaseline_s, as before
+        took_over = self._resync_t >= self._late_since - self.p.watchdog_s
+        if t_rx_s - self._late_since >= self.p.rebaseline_s and (lag <= self.p.rebaseline_max_s or not took_over):
             # late without a break for rebaseline_s: not a burst from a queue but a link that is slower now
             self._transit_base, self._transit_base_t = transit, t_rx_s
             self._late_since = None
+            self._trusted.clear()
             self._snap = None  # the new baseline is the one to trust or come back to
+            self._first = (transit, t_rx_s)
             self.transit_rebases += 1
             return True
         self.last_late_s = lag
         return False
 
     def _trust(self, t_rx_s: float) -> None:
-        """A command was on time: the snapshot of the baseline taken trust_after_s ago becomes the trusted one if
-        no command was refused since it was taken; a new snapshot is taken."""
+        """A command was on time: every trust_after_s the snapshot of the baseline taken then becomes a trusted
+        one if nothing contradicted it since, and a new snapshot is taken (always: the references stay recent)."""
+        if self._first is None:
+            self._first = (self._transit_base, self._transit_base_t)
         snap = self._snap
         if snap is not None and t_rx_s - snap[0] < self.p.trust_after_s:
             return
-        if snap is not None:
-            if self._refused_t < snap[0]:
-                self._trusted = (snap[1], snap[2])
-            elif self._trusted is None:
-                return  # none trusted yet: the first baseline stays the one to come back to
+        tr = self._trusted
+        if snap is not None and self._contra_t < snap[0]:
+            while tr and tr[-1][1] <= snap[1]:
+                tr.pop()  # never the highest again before it expires: the first one is the highest
+            tr.append((t_rx_s, snap[1], snap[2]))
+            while len(tr) > 1 and t_rx_s - tr[0][0] > self.p.trust_keep_s:
+                tr.popleft()
         self._snap = (t_rx_s, self._transit_base, self._transit_base_t)
 
     # ---- servo period -----------------------------------------------------------

@@ -21,7 +21,7 @@ STEP, RATE = semantic.CMD_SEQ_MAX_STEP, semantic.CMD_SEQ_MAX_RATE_HZ
 
 
 def _guard() -> StepGuard:
-    return StepGuard("cmd.seq", STEP, RATE, takeover_s=semantic.SEQ_TAKEOVER_S)
+    return StepGuard("cmd.seq", STEP, RATE, takeover=True)
 
 
 class _Receiver:
@@ -76,8 +76,8 @@ def test_after_a_flood_the_legitimate_stream_takes_over_within_the_takeover_time
     back = [t for t, w in rx.taken if t >= 3.0 and w == "legit"]
     assert back, "the legitimate stream was never followed again"
     recovery = back[0] - 3.0
-    # silent SEQ_TAKEOVER_S after the flood's last accepted value, then SEQ_TAKEOVER_N values at 100 Hz at most
-    assert recovery <= semantic.SEQ_TAKEOVER_S + semantic.SEQ_TAKEOVER_N * 0.01 + 0.011, recovery
+    # SEQ_TAKEOVER_N values (100 Hz) with at most SEQ_TAKEOVER_ACCEPTED accepted meanwhile, one period of margin
+    assert recovery <= semantic.SEQ_TAKEOVER_N * 0.01 + 0.011, recovery
     assert rx.resyncs == 1
     # and every later legitimate value is followed
     assert len([t for t in back if t >= 3.0 + recovery]) == len([1 for t, w in rx.taken if t >= back[0]])
@@ -92,22 +92,27 @@ def test_an_interleaved_flood_keeps_the_attacker_only_while_it_floods():
         k, a = _run(rx, t, t + 1.0, k, True, a, flood_hz=2000)
         assert all(w == "flood" for tt, w in rx.taken if t + 0.1 <= tt < t + 1.0)
         k, a = _run(rx, t + 1.0, t + 2.0, k, False, a)
-        quiet = [w for tt, w in rx.taken if t + 1.0 + semantic.SEQ_TAKEOVER_S + 0.2 <= tt < t + 2.0]
+        quiet = [w for tt, w in rx.taken if t + 1.0 + semantic.SEQ_TAKEOVER_N * 0.01 + 0.02 <= tt < t + 2.0]
         assert quiet and all(w == "legit" for w in quiet), burst
         t += 2.0
     assert rx.resyncs == 4
 
 
-def test_a_replayed_old_stream_never_takes_over_while_the_real_sender_is_live():
+@pytest.mark.parametrize("speedup", [1, 4])
+def test_a_replayed_old_stream_never_takes_over_while_the_real_sender_is_live(speedup):
+    """A recording replayed at the sender's pace, or 4x faster (16 of its values span 4 live ones, more than
+    SEQ_TAKEOVER_ACCEPTED): never followed. (8x faster is a flood itself: it may win while it lasts, and its
+    commands stay late all the same, see the slave tests below.)"""
     rx = _Receiver(_guard())
     recorded = list(range(0, 3000))  # a recording of the sender's first 30 s
     k = 5000
-    for i in range(1000):  # 10 s of live sender at 100 Hz, the recording replayed beside it at 1 kHz
+    for i in range(1000):  # 10 s of live sender at 100 Hz, the recording replayed beside it
         t = 50.0 + i * 0.01
         assert rx.offer(t, k, "legit")
         k += 1
-        for j in range(10):
-            assert not rx.offer(t + 0.001 * j + 0.0005, recorded[(i * 10 + j) % len(recorded)], "replay")
+        for j in range(speedup):
+            n = i * speedup + j
+            assert not rx.offer(t + 0.01 * (j + 0.5) / speedup, recorded[n % len(recorded)], "replay")
     assert rx.resyncs == 0 and rx.g.resyncs == 0
 
 
@@ -152,7 +157,7 @@ def test_the_slave_follows_the_master_again_after_a_command_flood_and_a_replay_d
         if cmd(k, t, offset + t + 0.002) and first is None:
             first = t
         k += 1
-    assert first is not None and first - 2.0 <= semantic.SEQ_TAKEOVER_S + semantic.SEQ_TAKEOVER_N * 0.01 + 0.011
+    assert first is not None and first - 2.0 <= semantic.SEQ_TAKEOVER_N * 0.01 + 0.011
     assert [r.fault for r in s.drain_refusals()].count(semantic.SEQ_RESYNC) == 1
     # the master stops; a minute later a recording of 10 s of its commands (from seq 0) is replayed at 100 Hz: its seqs may take the guard over (the master is silent), its send times are a minute late and stay so
     # (rebaseline_max_s: without it the slave would take the replay as a link grown slower after rebaseline_s)
@@ -193,9 +198,9 @@ def test_the_master_takes_the_slaves_states_again_after_a_state_flood():
         master.on_state(1.5 + i * 0.01, state(k, 1.5 + i * 0.01))
         k += 1
     taken = master.link.states - taken_before
-    # refused as old until the takeover: SEQ_TAKEOVER_S of silence, SEQ_TAKEOVER_N in a row (100 Hz)
-    assert master.link.stale_states - stale_before <= semantic.SEQ_TAKEOVER_S * 100 + 1
-    assert taken >= 150 - semantic.SEQ_TAKEOVER_S * 100 - 1
+    # refused as old until the takeover: SEQ_TAKEOVER_N in a row with none accepted meanwhile
+    assert master.link.stale_states - stale_before <= semantic.SEQ_TAKEOVER_N
+    assert taken >= 150 - semantic.SEQ_TAKEOVER_N
     faults = [r.fault for _, r in master.drain_refusals()]
     assert faults.count(semantic.SEQ_RESYNC) == 1
     assert master._last_state_seq == k - 1
@@ -225,28 +230,37 @@ def test_forged_send_times_in_a_flood_do_not_leave_the_masters_commands_late_for
     t1 = before_s + 0.5
     taken = [cmd(k + i, t1 + i * 0.01, offset + t1 + i * 0.01 + 0.002) for i in range(150)]
     first = taken.index(True)
-    assert first <= semantic.SEQ_TAKEOVER_S * 100 + 1 and all(taken[first:]), (first, taken.count(True))
+    assert first <= semantic.SEQ_TAKEOVER_N and all(taken[first:]), (first, taken.count(True))
     assert s.transit_restores >= 1  # (the flood's own plausible ones restore it too, while it lasts)
+
+
+class _ModelIntake:
+    """What slave/node.py does with model messages: screen each arrival, offer it to the rate gate, apply what the
+    gate gives each period."""
+
+    def __init__(self, s: SlaveController):
+        from slave.model_gate import ModelGate
+
+        self.s, self.gate = s, ModelGate()
+
+    def offer(self, t, mid, terms):
+        model = self.s.screen_model(t, {"model_id": mid, "terms": terms})
+        if model is not None:
+            self.gate.offer(t, {"model_id": mid, "model": model, "renumbered": self.s.model_renumbered})
+
+    def apply(self, t):
+        m = self.gate.take(t)
+        if m is not None and (m["model_id"] > self.s.model_id or m["renumbered"]):
+            self.s.set_model(m["model"], m["model_id"])
+            self.gate.applied(t)
 
 
 def test_after_a_flood_of_model_ids_the_masters_announced_model_takes_over_again():
     """The master re-publishes its model once a second (master/node.py); a flood of model ids stepping by the bound
     ratcheted the slave's id past it, and its model (and the params it answers) was lost for good."""
-    from slave.model_gate import ModelGate
-
     s = SlaveController(SlaveParams(), 0.001)
-    gate = ModelGate()
-
-    def offer(t, mid, terms):
-        model = s.screen_model(t, {"model_id": mid, "terms": terms})
-        if model is not None:
-            gate.offer(t, {"model_id": mid, "model": model, "renumbered": s.model_renumbered})
-
-    def apply(t):  # what slave/node.py does each period
-        m = gate.take(t)
-        if m is not None and (m["model_id"] > s.model_id or m["renumbered"]):
-            s.set_model(m["model"], m["model_id"])
-            gate.applied(t)
+    intake = _ModelIntake(s)
+    offer, apply = intake.offer, intake.apply
 
     mine = ["mass", "damping", "stiffness", "coulomb"]
     offer(0.0, 1, mine)
@@ -269,10 +283,199 @@ def test_after_a_flood_of_model_ids_the_masters_announced_model_takes_over_again
         if back is None and s.model_id == 1:
             back = t
     assert back is not None and s.model.specs == mine
-    # 3 s with no id accepted and three announcements in a row; applied by the gate within its second
-    assert back - 3.0 <= semantic.MODEL_TAKEOVER_S + 1.0, back
+    # three announcements in a row with no id accepted; applied by the gate within its second
+    assert back - 3.0 <= semantic.MODEL_TAKEOVER_N + 1.0, back
     assert [r.fault for r in s.drain_refusals()].count(semantic.SEQ_RESYNC) == 1
     # and the announcements of the current model after that cost nothing (refused as not newer, no resync)
     for i in range(10):
         offer(20.0 + i, 1, mine)
     assert not [r for r in s.drain_refusals() if r.fault == semantic.SEQ_RESYNC] and s.model_id == 1
+
+
+# ---- review of the takeover (issue 13, review-flood findings 1-4, 6) ---------------------------------------------
+
+def _link_run(minutes: float, reorder: float, dup: float, seed: int = 1) -> tuple[int, int]:
+    """A master at 100 Hz over a 50 ms link for `minutes` (netem-style: a `reorder` share skips the delay, a `dup`
+    share arrives twice), then a 1.5 s hold whose backlog (150 commands) is released at once. Returns (backlog
+    commands executed, normal commands executed)."""
+    s = SlaveController(SlaveParams(), 0.001)
+    rng = random.Random(seed)
+    off, delay = 1000.0, 0.05
+    n = int(minutes * 60 * 100)
+    ev = []
+    for i in range(n):
+        t = i * 0.01
+        d = 0.0 if rng.random() < reorder else delay
+        ev.append((off + t + d, i, t))
+        if rng.random() < dup:
+            ev.append((off + t + d + 0.0001, i, t))
+    ev.sort()
+    ok = sum(s.on_command(tr, {"seq": k, "t": tm, "x_m": 0.0, "xd_m": 0.0}) for tr, k, tm in ev)
+    t_end = n * 0.01
+    exe = sum(s.on_command(off + t_end + 1.5 + delay + i * 1e-5,
+                           {"seq": n + i, "t": t_end + i * 0.01, "x_m": 0.0, "xd_m": 0.0}) for i in range(150))
+    return exe, ok
+
+
+def test_duplicates_and_reordering_do_not_wear_the_late_command_protection_away_over_a_long_run():
+    """Finding 1: every duplicate or reorder counted as a contradiction, the first snapshot stayed the reference
+    for good and its drift allowance (1 ms per s of run) let ever older backlog commands through: 3 min of 20 %
+    reorder executed 23 of the 150 backlog commands (10 min: 65, 30 min: all). A link's own duplicates and reorders
+    contradict nothing now, the reference stays recent and its drift allowance is capped; the clean link's count,
+    measured here beside them, is the reference: what arrives within stale_after_s (0.1 s = 10 commands) of the
+    best transit."""
+    clean, _ = _link_run(3.0, 0.0, 0.0)
+    assert clean == 10
+    for reorder, dup in ((0.2, 0.0), (0.0, 0.01), (0.2, 0.01)):
+        exe, ok = _link_run(3.0, reorder, dup)
+        # reordered copies skip the 50 ms delay: the best transit is theirs, the backlog is 50 ms later against it
+        assert exe <= clean, (reorder, dup, exe, clean)
+        assert ok > 0.45 * 18000  # (reorder: the 4 commands a skipped one overtakes are refused as old)
+
+
+@pytest.mark.parametrize("dup_at", [None, 5, 15])
+def test_a_replayed_recording_never_moves_the_arm_also_after_a_duplicate_among_the_first_commands(dup_at):
+    """Finding 1 (replay): one duplicate in the first 0.2 s left no baseline trusted, and a rebaseline then took
+    a 10 s recording replayed a minute later at any lag: 785 of its 1000 commands executed."""
+    s = SlaveController(SlaveParams(), 0.001)
+    off = 1000.0
+
+    def cmd(seq, tm, tr, x=0.01):
+        return s.on_command(tr, {"seq": seq, "t": tm, "x_m": x, "xd_m": 0.0})
+
+    for i in range(400):
+        assert cmd(i, i * 0.01, off + i * 0.01 + 0.002)
+        if i == dup_at:
+            assert not cmd(i, i * 0.01, off + i * 0.01 + 0.003)  # the link's duplicate: refused as old
+    s.step(off + 5.0, SensorReading(off + 5.0, 0.01, 0.0))
+    taken = 0
+    for i in range(1000):  # the master fell silent; a minute later its first 10 s are replayed at 100 Hz
+        tr = off + 60.0 + i * 0.01
+        taken += cmd(i, i * 0.01, tr, x=0.1)
+        s.step(tr, SensorReading(tr, 0.01, 0.0))
+    assert taken == 0 and s.watchdog == "hold" and s.transit_rebases == 0
+    assert [r.fault for r in s.drain_refusals()].count(semantic.SEQ_RESYNC) == 1  # it took the sequence over
+
+
+@pytest.mark.parametrize("step_s", [0.5, 6.0, 25.0])
+def test_a_route_change_that_raises_the_delay_is_followed_after_the_rebaseline_time(step_s):
+    """Finding 2: the cap rebaseline_max_s (5 s) applied to every late run, so a clean link whose delay rose by 6 s
+    (a new route; one-way delays up to 30 s are supported) was never followed again. It applies only to a run that
+    began with a sequence takeover (an older stream let in: a replay); the master's own stream is followed after
+    rebaseline_s, as before the takeover existed."""
+    s = SlaveController(SlaveParams(), 0.001)
+    off = 1000.0
+    back = None
+    for i in range(int((10.0 + step_s + 6.0) * 100)):
+        tm = i * 0.01
+        d = 0.05 if tm < 10.0 else 0.05 + step_s
+        if s.on_command(off + tm + d, {"seq": i, "t": tm, "x_m": 0.0, "xd_m": 0.0}) and tm >= 10.0 and back is None:
+            back = tm + d - (10.0 + 0.05 + step_s)  # after the first slow command arrived
+    # rebaseline_s of late commands without a break, then the next one (10 ms) is on time again
+    assert back is not None and abs(back - s.p.rebaseline_s) <= 0.011, back
+    assert s.transit_rebases == 1
+
+
+@pytest.mark.parametrize("attacker_seq_ahead", [1, 250])
+def test_forged_future_send_times_during_a_short_silence_do_not_disable_the_slave(attacker_seq_ahead):
+    """Finding 2 (attack): 30 commands with send times 1000 s ahead during a 0.3 s silence of the master (a short
+    cut, its token kept) made the lowered baseline the trusted one and the master's commands late for good (the
+    parent rebaselined after 2 s). The baselines trusted in the last trust_keep_s are kept and the highest comes
+    back: at once when the master's numbers are above the attacker's, after the sequence takeover (16 commands)
+    when they are below."""
+    s = SlaveController(SlaveParams(), 0.001)
+    off, d = 1000.0, 0.02
+    k = 0
+    for i in range(300):
+        assert s.on_command(off + i * 0.01 + d, {"seq": k, "t": i * 0.01, "x_m": 0.0, "xd_m": 0.0})
+        k += 1
+    for j in range(30):
+        t = 3.0 + j * 0.01
+        assert s.on_command(off + t + d, {"seq": k + attacker_seq_ahead + j, "t": t + 1000.0, "x_m": 0.005,
+                                          "xd_m": 0.0})  # valid-looking: taken while the master is silent
+    k += 100  # the master's numbers moved on meanwhile
+    taken = []
+    for i in range(600):
+        t = 3.4 + i * 0.01
+        taken.append(s.on_command(off + t + d, {"seq": k, "t": t, "x_m": 0.0, "xd_m": 0.0}))
+        k += 1
+    first = taken.index(True)
+    expected = 0 if attacker_seq_ahead < 100 else semantic.SEQ_TAKEOVER_N - 1
+    assert first == expected and all(taken[first:]), (first, taken.count(True))
+    assert s.transit_restores == 1 and s.late_commands == 0
+
+
+def test_a_restarted_master_with_the_same_model_id_and_other_terms_takes_the_slave_over():
+    """Finding 3: old master --model A (id 1), new master --model B (id 1), or two scenarios both at id 0: the
+    renumber branch wanted another id, the equal one was ignored, and the new master refused the params of A for
+    good."""
+    for mid, a, b in ((1, ["mass", "damping", "stiffness", "coulomb"], ["mass", "damping", "stiffness",
+                                                                           "hunt_crossley"]),
+                      (0, ["mass", "damping", "stiffness"], ["mass", "stiffness"])):
+        s = SlaveController(SlaveParams(model=tuple(a) if mid == 0 else ("mass", "damping", "stiffness")), 0.001)
+        intake = _ModelIntake(s)
+        offer, apply = intake.offer, intake.apply
+
+        for i in range(5):
+            offer(10.0 + i, mid, a)
+            apply(10.0 + i)
+            apply(10.5 + i)
+        assert s.model_id == mid and s.model.specs == list(semantic.checked_model(a).specs)
+        s.reset_commands()  # the new master's liveliness token
+        for i in range(3):
+            offer(20.0 + i, mid, b)
+            apply(20.0 + i)
+            apply(20.5 + i)
+        want = semantic.checked_model(b)
+        assert s.model_id == mid and s.model.specs == want.specs, (mid, s.model.specs)
+        # what the new master checks the answer against (master/core.py): its own terms, now the slave's
+        assert semantic.params_problem(dict(terms=s.final_params()["terms"], theta=[0.1] * want.n_params),
+                                       want, 1.0, 0.0005) is None
+        # and its re-announcements change nothing more
+        for i in range(5):
+            offer(30.0 + i, mid, b)
+            apply(30.0 + i)
+        assert s.model_id == mid and s.model.specs == want.specs and not s.drain_refusals()
+
+
+def test_a_trickle_of_ratcheting_commands_does_not_hold_the_slave():
+    """Finding 4: one command every 0.4 s stepping the bound above the last kept the slave holding (the takeover
+    wanted 0.5 s with nothing accepted): 0 of 2000 master commands executed in 20 s. The takeover is relative now:
+    16 of the master's commands with at most 2 accepted meanwhile; each trickled command costs 16 of them."""
+    s = SlaveController(SlaveParams(), 0.001)
+    off, ok = 1000.0, 0
+    for i in range(2000):
+        t = i * 0.01
+        if i % 40 == 0:
+            s.on_command(off + t + 0.002, {"seq": s.last_seq + STEP, "t": t, "x_m": 0.01, "xd_m": 0.0})
+        ok += s.on_command(off + t + 0.002, {"seq": i, "t": t, "x_m": 0.0, "xd_m": 0.0})
+    # of each 40 commands between two trickled ones, the first 16 refused as old (the 16th takes the guard over)
+    assert ok >= 2000 - 50 * semantic.SEQ_TAKEOVER_N, ok
+
+
+@pytest.mark.parametrize("rate_hz", [0.5, 100.0])
+def test_a_slow_sender_is_not_taken_over_by_a_replay_of_its_own_older_messages(rate_hz):
+    """Finding 4: SEQ_TAKEOVER_S = 0.5 s took a sender below 2 Hz for silent; a replay of its own messages could
+    take the guard over. No silence time now: a replay at the sender's own rate never does, whatever the rate."""
+    rx = _Receiver(_guard())
+    dt = 1.0 / rate_hz
+    for i in range(100):
+        t = i * dt
+        assert rx.offer(t, 1000 + i, "legit")
+        assert not rx.offer(t + dt / 2, i, "replay")  # its older messages, replayed in order at the same pace
+    assert rx.g.resyncs == 0
+
+
+@pytest.mark.parametrize("lo,hi", [(0, 99), (-2 ** 62, 99), (-10 ** 6, 99), (-300, 99), (95, 99)])
+def test_junk_old_values_over_wide_ranges_never_take_over(lo, hi):
+    """Finding 6: old values drawn from 0..98 cannot form 16 increasing values by construction; junk spread over
+    wide ranges (and right below the last value) must not either, also while the sender is silent."""
+    g = _guard()
+    rx = _Receiver(g)
+    base = 10 ** 6
+    for i in range(100):
+        rx.offer(i * 0.01, base + i, "legit")
+    rng = random.Random(11)
+    for i in range(20000):  # all at most the last accepted value: refused as old, offered to the takeover
+        assert not rx.offer(1.0 + i * 0.0005, base + rng.randint(lo, hi), "junk")
+    assert g.resyncs == 0 and rx.last == base + 99
