@@ -45,9 +45,13 @@ CMD_SEQ_MAX_RATE_HZ = 2000.0
 #: up). A live sender is accepted about once per value of a stream replayed at its own rate, so such a replay
 #: (accepted ~15 times per 16 of its values) never takes it over; only one TAKEOVER_N / TAKEOVER_ACCEPTED (8x)
 #: faster than the sender, i.e. a flood itself, can (and a replayed command stays late all the same, slave/servo.py).
-#: A candidate not extended by the next TAKEOVER_N older values makes room for another.
+#: A candidate not extended by the next TAKEOVER_N older values makes room for another. And it must be more than
+#: SEQ_TAKEOVER_BEHIND below the last accepted value: a link's own reordering (a copy that overtakes the
+#: delay × rate values before it: 10 at 200 Hz over 50 ms, netem's reorder) forms such runs too, and must not make
+#: the receiver go back; a ratchet that is to hold the sender off has to run ever further ahead of it.
 SEQ_TAKEOVER_N = 16
 SEQ_TAKEOVER_ACCEPTED = 2
+SEQ_TAKEOVER_BEHIND = 64
 #: the same for model ids: a master re-publishes its model once a second (master/node.py): three announcements
 #: in a row (equal ids extend the stream) with no id accepted in between take the guard over; none accepted, so that
 #: an old model message replayed at the master's own rate never does
@@ -96,8 +100,10 @@ class StepGuard:
     follows the one consistent stream among them (strictly increasing, bounded
     steps; with ``repeats``, equal values extend it too) and re-anchors
     ``last`` on it once ``takeover_n`` of its values in a row came with at most
-    ``takeover_accepted`` values accepted meanwhile: the accepted stream went
-    quiet relative to it (the flood stopped or slowed to a trickle). No
+    ``takeover_accepted`` values accepted meanwhile, more than
+    ``takeover_behind`` below ``last``: the accepted stream went quiet
+    relative to it (the flood stopped or slowed to a trickle), and not by a
+    link's own reordering. No
     silence time, so no assumption on the senders' rates. A live sender is
     accepted once per value of an old stream replayed at its own pace, so such
     a replay never takes it over; a single outlier or scattered junk never has
@@ -106,13 +112,14 @@ class StepGuard:
 
     def __init__(self, name: str, max_step: int, max_rate_hz: float, takeover: bool = False,
                  takeover_n: int = SEQ_TAKEOVER_N, takeover_accepted: int = SEQ_TAKEOVER_ACCEPTED,
-                 repeats: bool = False):
+                 takeover_behind: int = SEQ_TAKEOVER_BEHIND, repeats: bool = False):
         self.name = name
         self.max_step = int(max_step)
         self.max_rate_hz = float(max_rate_hz)
         self.takeover = bool(takeover)
         self.takeover_n = max(2, int(takeover_n))
         self.takeover_accepted = max(0, int(takeover_accepted))
+        self.takeover_behind = max(0, int(takeover_behind))
         self.repeats = bool(repeats)
         self.last: int | None = None
         self.last_t = 0.0
@@ -168,7 +175,8 @@ class StepGuard:
             return None  # a value of neither stream: refused as it is
         self._cand = (value, t_s)
         acc.append(self.accepted_n)
-        if len(acc) < self.takeover_n or self.accepted_n - acc[0] > self.takeover_accepted:
+        if len(acc) < self.takeover_n or self.accepted_n - acc[0] > self.takeover_accepted \
+                or self.last - value <= self.takeover_behind:
             return None
         was, meanwhile = self.last, self.accepted_n - acc[0]
         self.last, self.last_t, self._cand = value, t_s, None

@@ -332,13 +332,12 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
 
 
 def _console_model_change(robot, t, master, console, model_msg, next_model_t, req):
-    """A model change the console asked for, applied on the loop thread: (model message, when to publish it)."""
-    if model_msg is not None:
-        current = list(model_msg["terms"])
-    elif master.slave_params is not None:
-        current = list(master.slave_params["terms"])
-    else:
-        current = list(master.vm.env_model.specs)
+    """A model change the console asked for, applied on the loop thread: (model message, when to publish it).
+
+    ``add``/``replaces`` edit the model this master announces (its expected terms: what the slave estimates once
+    it follows), never the terms a slave last reported (before the master announced from its start, those of a
+    slave still on an earlier master's model could be built on)."""
+    current = list((model_msg if model_msg is not None else master.announced_model())["terms"])
     try:
         terms = list(req[1]) if req[0] == "set" else next_terms(current, req[1], req[2])
         new = master.change_model(terms)

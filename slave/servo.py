@@ -30,11 +30,17 @@ The baseline may rise by ``transit_drift`` s per s by itself (clock-rate drift
 between the hosts, 10x a quartz's 1e-4) and is re-formed when the master's
 liveliness token reappears (``reset_commands``) or when commands have arrived
 late without a break for ``rebaseline_s`` (a steady stream on a link whose
-delay grew, e.g. a new route; a released backlog arrives in one burst), by
-at most ``rebaseline_max_s``: a recorded command stream replayed later
-carries its old send times and stays late, whatever its sequence numbers
-(a flood's takeover, ``common.semantic.StepGuard.older``, lets an older
-stream past the sequence check, never past this one).
+delay grew, e.g. a new route; a released backlog arrives in one burst). A
+run that began with a sequence takeover (``common.semantic.StepGuard.older``
+let an older stream past the sequence check: a replay, when the master is
+silent) is rebased to only if at most ``rebaseline_max_s`` late, so a
+recording replayed later than that carries its old send times and stays
+late. Forged send times (a flood) lower the baseline: every
+``trust_after_s`` the baseline is snapshot, a snapshot nothing contradicted
+(a late command, a seq jump, a seq far below the last; not a link's own
+duplicate or reorder) becomes trusted, those of the last ``trust_keep_s``
+are kept, and a command late only against a baseline lowered more than the
+tolerance below the highest of them, and on time against it, brings it back.
 """
 
 from __future__ import annotations
@@ -124,7 +130,8 @@ class SlaveController:
         self._model_guard = semantic.StepGuard("model.model_id", semantic.MODEL_ID_MAX_STEP,
                                                semantic.MODEL_ID_MAX_RATE_HZ, takeover=True,
                                                takeover_n=semantic.MODEL_TAKEOVER_N,
-                                               takeover_accepted=semantic.MODEL_TAKEOVER_ACCEPTED, repeats=True)
+                                               takeover_accepted=semantic.MODEL_TAKEOVER_ACCEPTED,
+                                               takeover_behind=0, repeats=True)
         self._model_guard.accept(0.0, 0)
         self._model_renumber = False  # a new master numbers its models again: its next model id is taken as it is
         self.model_renumbered = False  # the model screened last is to be applied though its id is not above ours

@@ -479,3 +479,22 @@ def test_junk_old_values_over_wide_ranges_never_take_over(lo, hi):
     for i in range(20000):  # all at most the last accepted value: refused as old, offered to the takeover
         assert not rx.offer(1.0 + i * 0.0005, base + rng.randint(lo, hi), "junk")
     assert g.resyncs == 0 and rx.last == base + 99
+
+
+@pytest.mark.parametrize("rate_hz,delay_s", [(200.0, 0.05), (100.0, 0.05), (1000.0, 0.05)])
+def test_a_links_own_reordering_and_duplicates_never_take_the_guard_over(rate_hz, delay_s):
+    """The relative takeover, with no silence time, saw runs of values overtaken by a reordered copy (netem's
+    reorder: a copy skips the delay) with few accepted meanwhile as a stream to follow, and went back (10 state
+    takeovers in 7 s of nodes/test_faults.py -k duplicated, 200 Hz over 50 ms). A run must be more than
+    SEQ_TAKEOVER_BEHIND below the last value; this link's overtaken runs are delay × rate long."""
+    rx = _Receiver(_guard())
+    rng = random.Random(5)
+    ev = []
+    for i in range(int(60 * rate_hz)):  # a minute
+        t = i / rate_hz
+        for _copy in range(2 if rng.random() < 0.2 else 1):
+            ev.append((t + (0.0 if rng.random() < 0.2 else delay_s), i))
+    ev.sort()
+    taken = [v for t, v in ev if rx.offer(t, v, "link")]
+    assert rx.g.resyncs == 0
+    assert all(b > a for a, b in zip(taken, taken[1:])) and taken[-1] == int(60 * rate_hz) - 1  # never back
