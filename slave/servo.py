@@ -320,7 +320,7 @@ class SlaveController:
             tb = ref[0] + min(self.p.transit_drift * 2 * self.p.trust_after_s,
                               self.p.transit_drift * max(0.0, t_rx_s - ref[1]))
             if tb - base > limit and transit - tb <= limit:
-                self._transit_base, self._transit_base_t = ref
+                self._transit_base, self._transit_base_t = tb, t_rx_s  # (with its capped drift, from now)
                 self._late_since = None
                 self._contra_t = t_rx_s  # the lowered baseline was contradicted: not one to trust
                 self.transit_restores += 1
