@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from typing import Callable, Sequence
 
 import numpy as np
@@ -11,6 +13,7 @@ from common import terms as T
 from . import verdict as V
 from .effects import effect_for_name, special_effects, state_from_specs
 from .records import AddStep, Diagnosis, ModelState, Prepared
+from .engine import rms_of
 from .search import Search
 from .where import where_findings
 
@@ -97,8 +100,23 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     summary = V.phase_summary(prep, dg.eng, fit)
     rec, rec_text = V.recommend(ranked, fit, noise)
     chosen, chain, final = _select_set(dg, fit, ranked, rec, lib, noise) if rec else ([], [], fit)
+    free_law = _free_depth_law_wins(dg, final, noise)
+    if free_law is not None:
+        rms_s, names = free_law
+        best_rms = final.rms_error_N
+        rec, chosen, chain, final = None, [], [], fit
+        rec_text = (f"no effect recommended: the force depends on the deflection in a way no library effect has — a "
+                    f"free depth law (a linear spline in the deflection) in place of {names} leaves {rms_s:.3g} N "
+                    f"({rms_s / noise:.2g}x the noise floor) where the best set of library effects leaves "
+                    f"{best_rms:.3g} N; the missing effect is "
+                    "probably not in the library (a layered material, or a second contact at some depth?)")
+    elif rec is None and any(n.startswith("sensor drift") for n in prep.notes):
+        rec_text += ("; the free-motion force level drifts (see the notes): a sensor drift, not in the library — "
+                     "tared piecewise before the fit, not an effect of the object")
     if chosen:
         if chosen[0] != rec:
+            rec_text = (f"add {chosen[0]} (the set selection ends without {rec}, which a look-alike or the rest of "
+                        "the set stands in for: see the whole set below); " + rec_text)
             rec = chosen[0]
         if len(chosen) > 1 or final.rms_error_N > 1.2 * noise:
             rec_text += (f"; the whole set (forward–backward selection, each step confirmed by held-out CV): "
@@ -112,6 +130,55 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
         steps=steps, base_fit=base_fit, folds=dg.eng.K, recommended_set=chosen, selection=chain,
         selected_fit=final if chosen else None, notes=notes,
     )
+
+
+DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")
+
+
+def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
+    """Is the force's dependence on the deflection outside the library? (None, or (held-out error, what it replaced))
+
+    The model's depth laws (hunt_crossley, cubic_stiffness; the linear spring
+    where hunt_crossley replaced it) are replaced by a free one: the linear
+    spring plus ramps max(0, x_e − κ_j) at ``knots`` quantiles of the
+    deflection (a linear spline in x_e through zero, any continuous
+    stiffness law to within its knots), at the force-step contact points.
+    When that fits clearly better on held-out data — the model error above
+    the noise (> 1.2× the floor), at least 20 % of it removed, in at least
+    K−1 of the K folds and significantly (paired z ≥ 2) — the library's depth
+    laws do not describe this object and none is recommended. A library law
+    that is right leaves the spline nothing to gain (the spline is only an
+    approximation of it; hunt_crossley's depth-dependent damping it lacks).
+    """
+    if not noise > 0 or fit.rms_error_N <= 1.2 * noise:
+        return None
+    st = fit.state
+    parsed = [T.parse_spec(x) for x in st.specs]
+    had = [p.name for p in parsed if p.name in DEPTH_LAWS]
+    specs = [p.spec for p in parsed if p.name not in DEPTH_LAWS]
+    kept = [T.parse_spec(x).name for x in specs]
+    for b in ("stiffness", "damping"):      # a law that replaced the spring and damper gives them back
+        if b not in kept:
+            specs.append(b)
+    shift = 0.0 if "hunt_crossley" in had and st.rest_position_m is None else st.contact_shift_m
+    ns = ModelState(specs, shift, st.force_delay_s, (), st.rest_position_m)
+    e = dg.eng
+    xe, xd, xdd = e.state_arrays(ns)
+    pos = xe[xe > 0]
+    if len(pos) < 50:
+        return None
+    kn = np.unique(np.quantile(pos, np.linspace(0.1, 0.85, knots)))
+    A = np.hstack([e.columns(list(T.Model(specs).terms), xe, xd, xdd), np.maximum(xe[:, None] - kn[None, :], 0.0)])
+    res, _, _ = e.cv(A)
+    rms = rms_of(res)
+    r2, c2 = res * res, fit.residual * fit.residual
+    folds = int(np.sum(np.bincount(e.fold, weights=r2, minlength=e.K) < np.bincount(e.fold, weights=c2, minlength=e.K)))
+    if os.environ.get("DIAG_DEBUG"):
+        print(f"[free depth law] {had} fit {fit.rms_error_N / noise:.2f}x spline {rms / noise:.2f}x "
+              f"red {1 - rms / fit.rms_error_N:.3f} folds {folds} z {e.paired_z(fit.residual, res):.1f}", file=sys.stderr)
+    if rms <= 0.8 * fit.rms_error_N and folds >= e.K - 1 and e.paired_z(fit.residual, res) >= 2.0:
+        return rms, (" + ".join(had) if had else "the linear spring")
+    return None
 
 
 def _flip_geometry(dg: Search, fit):
@@ -168,29 +235,75 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
     chosen: list[str] = []
     steps: list[dict] = []
     cur, cur_ranked, cur_rec = fit, ranked, rec
-    while cur_rec and len(chosen) < max_steps:
-        c = next((x for x in cur_ranked if x.effect == cur_rec), None)
-        if c is None:
-            break
-        new = dg.fit(c.state)
-        chosen.append(c.effect)
-        steps.append({"step": "add", "effect": c.effect, "spec": c.spec, "rms_error_N": new.rms_error_N})
-        for name in chosen[:-1]:
-            st_wo = effect_for_name(name).without(new.state, name)
-            if st_wo is None:
-                continue
-            f_wo = dg.fit(st_wo)
-            if f_wo.rms_error_N <= 1.02 * new.rms_error_N and dg.eng.paired_z(f_wo.residual, new.residual) < 2.0:
-                chosen.remove(name)
-                steps.append({"step": "drop", "effect": name, "rms_error_N": f_wo.rms_error_N})
-                new = f_wo
+    for _pass in range(3):
+        while cur_rec and len(chosen) < max_steps:
+            c = next((x for x in cur_ranked if x.effect == cur_rec), None)
+            if c is None:
                 break
-        cur = new
-        dg.progress(f"set selection: {' + '.join(chosen)}", None)
+            new = dg.fit(c.state)
+            chosen.append(c.effect)
+            steps.append({"step": "add", "effect": c.effect, "spec": c.spec, "rms_error_N": new.rms_error_N})
+            for name in chosen[:-1]:
+                st_wo = effect_for_name(name).without(new.state, name)
+                if st_wo is None:
+                    continue
+                f_wo = dg.fit(st_wo)
+                if f_wo.rms_error_N <= 1.02 * new.rms_error_N and dg.eng.paired_z(f_wo.residual, new.residual) < 2.0:
+                    chosen.remove(name)
+                    steps.append({"step": "drop", "effect": name, "rms_error_N": f_wo.rms_error_N})
+                    new = f_wo
+                    break
+            cur = new
+            dg.progress(f"set selection: {' + '.join(chosen)}", None)
+            cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
+            cur_ranked = V.rank(dg.eng, cands, noise)
+            cur_rec, _ = V.recommend(cur_ranked, cur, noise)
+        swapped = _swap_simpler(dg, cur, chosen, lib, steps)
+        if swapped is None:
+            break
+        cur = swapped
         cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
         cur_ranked = V.rank(dg.eng, cands, noise)
         cur_rec, _ = V.recommend(cur_ranked, cur, noise)
     return chosen, steps, cur
+
+
+# a chosen effect and the simpler library effect it can stand in for on a record that hardly excites the
+# difference (stribeck whose decay speed is above the speeds seen is a coulomb; a soft-contact law with n
+# near 1 and each contact's position refitted, a hardening spring)
+SIMPLER = {"stribeck": ("coulomb",), "hunt_crossley": ("cubic_stiffness",)}
+
+
+def _swap_simpler(dg: Search, cur, chosen: list, lib, steps: list):
+    """Swap step of the stepwise selection: an effect of the set replaced by a simpler look-alike.
+
+    The simpler effect (fewer parameters) takes the place of the chosen one
+    when the model with it fits about as well — held-out error at most 2 %
+    higher and not significantly higher (paired z < 2), the rule the backward
+    step uses to drop an effect — and leaves its parameters plausible. The
+    set is changed in place; returns the new fit, or None when nothing was swapped.
+    """
+    names = [n.split("(")[0].strip() for n in lib]
+    for i, name in enumerate(list(chosen)):
+        for alt in SIMPLER.get(name, ()):
+            if alt in chosen or alt not in names:
+                continue
+            st_wo = effect_for_name(name).without(cur.state, name)
+            if st_wo is None:
+                continue
+            f_wo = dg.fit(st_wo)
+            try:
+                c = dg.candidates(f_wo.state, f_wo, [], only=alt)[0]
+            except ValueError:
+                continue
+            if not c.plausible:
+                continue
+            new = dg.fit(c.state)
+            if new.rms_error_N <= 1.02 * cur.rms_error_N and dg.eng.paired_z(new.residual, cur.residual) < 2.0:
+                chosen[i] = alt
+                steps.append({"step": "swap", "effect": alt, "replaces": name, "rms_error_N": new.rms_error_N})
+                return new
+    return None
 
 
 def fit_base_lstsq(prep: Prepared, model: Sequence[str] = T.BASE_TERMS):

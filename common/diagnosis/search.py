@@ -161,7 +161,10 @@ class Search:
         params.update(extra_params)
         u = {p: units[p] for p in own_params}
         u.update(extra_units)
-        bad = self.implausible(model, theta, new_state)
+        # a parameter already implausible in the current model (a mass flipped by a missing delay, say) is not
+        # this candidate's doing: it judges the candidate only by what the candidate makes implausible
+        pre = set(current.implausible)
+        bad = [p for p in self.implausible(model, theta, new_state) if p not in pre]
         for k, (lo, hi) in (("force_delay_s", DELAY_PLAUSIBLE_S),):
             if k in extra_params and not (lo <= extra_params[k] <= hi):
                 bad.append(k)
