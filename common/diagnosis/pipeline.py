@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from typing import Callable, Sequence
@@ -171,13 +172,18 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     A = np.hstack([e.columns(list(T.Model(specs).terms), xe, xd, xdd), np.maximum(xe[:, None] - kn[None, :], 0.0)])
     res, _, _ = e.cv(A)
     rms = rms_of(res)
-    r2, c2 = res * res, fit.residual * fit.residual
-    folds = int(np.sum(np.bincount(e.fold, weights=r2, minlength=e.K) < np.bincount(e.fold, weights=c2, minlength=e.K)))
+    # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so the
+    # verdict is the folds' (most of them better, the median fold's squared error at most 0.64× = 20 % off the RMS)
+    s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
+    s_old = np.bincount(e.fold, weights=fit.residual * fit.residual, minlength=e.K)
+    folds = int(np.sum(s_new < s_old))
+    ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
     if os.environ.get("DIAG_DEBUG"):
         print(f"[free depth law] {had} fit {fit.rms_error_N / noise:.2f}x spline {rms / noise:.2f}x "
-              f"red {1 - rms / fit.rms_error_N:.3f} folds {folds} z {e.paired_z(fit.residual, res):.1f}", file=sys.stderr)
-    if rms <= 0.8 * fit.rms_error_N and folds >= e.K - 1 and e.paired_z(fit.residual, res) >= 2.0:
-        return rms, (" + ".join(had) if had else "the linear spring")
+              f"ratio {ratio:.3f} folds {folds} z {e.paired_z(fit.residual, res):.1f}", file=sys.stderr)
+    if ratio <= 0.64 and folds >= e.K - 1:
+        return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), \
+            (" + ".join(had) if had else "the linear spring")
     return None
 
 
