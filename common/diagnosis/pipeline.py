@@ -100,6 +100,9 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     noise = prep.noise_floor_N
     summary = V.phase_summary(prep, dg.eng, fit)
     rec, rec_text = V.recommend(ranked, fit, noise)
+    pair = _implausible_pair(dg, fit, ranked, lib, noise)
+    if pair is not None:
+        rec, rec_text = pair
     chosen, chain, final = _select_set(dg, fit, ranked, rec, lib, noise) if rec else ([], [], fit)
     free_law = _free_depth_law_wins(dg, final, noise)
     if free_law is not None:
@@ -131,6 +134,54 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
         steps=steps, base_fit=base_fit, folds=dg.eng.K, recommended_set=chosen, selection=chain,
         selected_fit=final if chosen else None, notes=notes,
     )
+
+
+def _implausible_pair(dg: Search, fit, ranked, lib, noise):
+    """An effect that is implausible alone but plausible with a second one: the pair, chosen jointly.
+
+    A missing effect bends the parameters of the others: a sensor delay makes
+    hunt_crossley's damping λ negative (f(t − d) ≈ f − d·ḟ), a delay or an
+    unmodelled spring flips the mass. When the best consistent candidate is
+    implausible only in its linear parameters and clearly better (≥ 20 % less
+    held-out error) than the best plausible one (or than the model, when none
+    is plausible), every library effect is tried with it; a pair whose joint
+    fit has every excited parameter plausible, that lowers the error
+    consistently and significantly below that plausible alternative (by
+    ≥ 20 %), is recommended (the first of the two; the set selection adds the
+    second). None otherwise.
+    """
+    meaningful = [c for c in ranked if c.significant and c.reduction >= 0.10]
+    if not meaningful:
+        return None
+    plausible = [c for c in meaningful if c.plausible]
+    ref = plausible[0] if plausible else None
+    ref_rms = ref.rms_error_N if ref is not None else fit.rms_error_N
+    bad = [c for c in meaningful if not c.plausible and "n" not in c.implausible
+           and not any(p.endswith("_s") for p in c.implausible) and c.rms_error_N < 0.8 * ref_rms]
+    if not bad:
+        return None
+    c = min(bad, key=lambda x: x.rms_error_N)
+    f_c = dg.fit(c.state)
+    others = [n for n in lib if n.split("(")[0].strip() != c.effect]
+    best = None
+    for a in sorted(dg.candidates(f_c.state, f_c, others), key=lambda x: x.rms_error_N):
+        if not (a.significant and a.reduction >= 0.10):
+            continue
+        f_a = dg.fit(a.state)
+        if f_a.implausible or f_a.rms_error_N >= 0.8 * ref_rms:
+            continue
+        z = dg.eng.paired_z(ref.residual if ref is not None else fit.residual, f_a.residual)
+        if z >= 2.0:
+            best = (a, f_a)
+            break
+    if best is None:
+        return None
+    a, f_a = best
+    alt = f"; {ref.effect} alone leaves {ref.rms_error_N:.3g} N" if ref is not None else ""
+    return c.effect, (f"add {c.effect}, then {a.effect}: together they cut the held-out error to "
+                      f"{f_a.rms_error_N:.3g} N ({1 - f_a.rms_error_N / fit.rms_error_N:.0%} removed) with every "
+                      f"parameter plausible; {c.effect} alone makes {', '.join(c.implausible)} implausible, the "
+                      f"bend that the missing {a.effect} leaves in it{alt}")
 
 
 DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")
@@ -197,13 +248,24 @@ def _flip_geometry(dg: Search, fit):
     if not eff.offered(dg, st):
         return None
     c = eff.evaluate(dg, st, fit, list(T.Model(st.specs).terms), [True])[0]
-    return dg.fit(c.state) if _rest_possible(dg, c.state.rest_position_m) else None
+    return dg.fit(c.state) if _rest_possible(dg, c.state.rest_position_m, fit) else None
 
 
-def _rest_possible(dg: Search, X) -> bool:
-    """A rest position beyond every contact's force step would mean force before the object is reached."""
+def _rest_possible(dg: Search, X, fit=None) -> bool:
+    """A rest position beyond every contact's force step would mean force before the object is reached.
+
+    The force step locates a contact only to within the deflection at which
+    the spring's force rises out of the noise (3 σ / k, with the model's
+    stiffness k): a rest position up to that far beyond the last force step
+    is as possible as one before it.
+    """
     xc = [ep.contact_position_m for ep in dg.prep.episodes]
-    return X is not None and bool(xc) and X <= max(xc)
+    tol = 0.0
+    if fit is not None and "stiffness" in fit.param_names:
+        k = float(fit.theta[fit.param_names.index("stiffness")])
+        if k > 0 and dg.prep.noise_floor_N > 0:
+            tol = 3.0 * dg.prep.noise_floor_N / k
+    return X is not None and bool(xc) and X <= max(xc) + tol
 
 
 def _contact_geometry(dg: Search, fit, X: float):
