@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import sys
 from typing import Callable, Sequence
 
 import numpy as np
@@ -14,7 +12,6 @@ from common import terms as T
 from . import verdict as V
 from .effects import effect_for_name, special_effects, state_from_specs
 from .records import AddStep, Diagnosis, ModelState, Prepared
-from .engine import rms_of
 from .search import Search
 from .where import where_findings
 
@@ -196,9 +193,10 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     deflection (a linear spline in x_e through zero, any continuous
     stiffness law to within its knots), at the force-step contact points.
     When that fits clearly better on held-out data — the model error above
-    the noise (> 1.2× the floor), at least 20 % of it removed, in at least
-    K−1 of the K folds and significantly (paired z ≥ 2) — the library's depth
-    laws do not describe this object and none is recommended. A library law
+    the noise (> 1.2× the floor), better in at least K−1 of the K folds and
+    the median fold's squared error at most 0.64× the model's (20 % off its
+    RMS) — the library's depth laws do not describe this object and none is
+    recommended. A library law
     that is right leaves the spline nothing to gain (the spline is only an
     approximation of it; hunt_crossley's depth-dependent damping it lacks).
     """
@@ -222,16 +220,12 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     kn = np.unique(np.quantile(pos, np.linspace(0.1, 0.85, knots)))
     A = np.hstack([e.columns(list(T.Model(specs).terms), xe, xd, xdd), np.maximum(xe[:, None] - kn[None, :], 0.0)])
     res, _, _ = e.cv(A)
-    rms = rms_of(res)
     # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so the
     # verdict is the folds' (most of them better, the median fold's squared error at most 0.64× = 20 % off the RMS)
     s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
     s_old = np.bincount(e.fold, weights=fit.residual * fit.residual, minlength=e.K)
     folds = int(np.sum(s_new < s_old))
     ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
-    if os.environ.get("DIAG_DEBUG"):
-        print(f"[free depth law] {had} fit {fit.rms_error_N / noise:.2f}x spline {rms / noise:.2f}x "
-              f"ratio {ratio:.3f} folds {folds} z {e.paired_z(fit.residual, res):.1f}", file=sys.stderr)
     if ratio <= 0.64 and folds >= e.K - 1:
         return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), \
             (" + ".join(had) if had else "the linear spring")
