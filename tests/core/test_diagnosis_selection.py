@@ -1,0 +1,44 @@
+"""teleop diagnose: the set selection's tests of whether the depth dependence is in the library at all.
+
+A layered object (the stiffness steps up by k2 = 2k beyond a depth, a law no
+library effect has) must not be sold as hunt_crossley or cubic_stiffness: a
+free depth law (a linear spline in the deflection) fits it clearly better on
+held-out data, and the diagnosis says the missing effect is not in the
+library. The same free law must not block a library law that is right: a
+hidden cubic spring is still recommended. Records from ``tests/helpers/csvgen.py``
+(seeds other than the benchmark's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import diagnosis as D
+from tests.helpers import csvgen
+
+K = csvgen.Truth().stiffness_N_m
+
+
+def _layered(xe, v, a):
+    return 2.0 * K * np.maximum(xe - 0.0055, 0.0)   # about half the typical depth of csvgen's presses
+
+
+@pytest.mark.parametrize("seed", [3, 7])
+def test_a_layered_object_is_said_to_be_outside_the_library_by_depth_not_sold_as_a_library_law(seed):
+    r = csvgen.generate([], seed=seed, duration_s=40.0, extra_force=_layered)
+    dg = D.diagnose(D.prepare(r.t, r.x, r.f))
+    assert dg.recommendation is None, dg.recommendation_text
+    assert dg.recommended_set == []
+    assert "not in the library" in dg.recommendation_text
+    assert "depth" in dg.recommendation_text
+    # hunt_crossley (n fitted) would remove most of the error: the free law is what says it is the wrong law
+    hc = next(c for c in dg.candidates if c.effect == "hunt_crossley")
+    assert hc.reduction >= 0.5
+
+
+def test_the_free_depth_law_does_not_block_a_hidden_cubic_spring():
+    r = csvgen.generate(["cubic_stiffness"], seed=3, duration_s=40.0)
+    dg = D.diagnose(D.prepare(r.t, r.x, r.f))
+    assert dg.recommendation == "cubic_stiffness"
+    assert dg.recommended_set == ["cubic_stiffness"]
