@@ -91,6 +91,20 @@ imperceptible in the reflected force — and no candidate can remove more than
 consistent candidate below 10 % while the error is still well above the noise
 means the missing effect is probably not in the library: said so, nothing
 recommended.
+
+Plausibility is judged on what a candidate changes: a parameter already
+implausible in the current model (a mass flipped by a missing delay) does not
+block it. An effect implausible alone is recommended when a second effect
+makes the pair plausible and clearly better than the best plausible single
+(``pipeline._implausible_pair``: a missing delay bends hunt_crossley's λ
+negative). The set selection is stepwise in both directions with a swap step:
+an effect of the set is replaced by its simpler look-alike (stribeck by
+coulomb, hunt_crossley by cubic_stiffness) when the model with it fits as well
+(the backward rule: ≤ 2 % and not significantly worse). Last, the set's depth
+laws are replaced by a free one, a linear spline in the deflection
+(``pipeline._free_depth_law_wins``): when that fits clearly better on held-out
+data (in K−1 of K folds, the median fold 20 % lower in RMS) the object's force
+law is not in the library (a layered material) and nothing is recommended.
 """
 
 from __future__ import annotations
