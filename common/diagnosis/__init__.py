@@ -98,13 +98,13 @@ block it. An effect implausible alone is recommended when a second effect
 makes the pair plausible and clearly better than the best plausible single
 (``pipeline._implausible_pair``: a missing delay bends hunt_crossley's λ
 negative). The set selection is stepwise in both directions with a swap step:
-an effect of the set is replaced by its simpler look-alike (stribeck by
-coulomb, hunt_crossley by cubic_stiffness) when the model with it fits as well
-(the backward rule: ≤ 2 % and not significantly worse). Last, the set's depth
-laws are replaced by a free one, a linear spline in the deflection
-(``pipeline._free_depth_law_wins``): when that fits clearly better on held-out
-data (in K−1 of K folds, the median fold 20 % lower in RMS) the object's force
-law is not in the library (a layered material) and nothing is recommended.
+an effect of the set is replaced by the simpler effect nested in it (stribeck
+by coulomb) when the model with it fits as well (the backward rule: ≤ 2 % and
+not significantly worse). Last, a set with a depth law has it replaced by a
+free one, a linear spline in the deflection (``pipeline._free_depth_law_wins``):
+when that fits clearly better on held-out data (in K−1 of K folds, the median
+fold 20 % lower in RMS) the object's force law is not in the library (a
+layered material) and nothing is recommended.
 """
 
 from __future__ import annotations

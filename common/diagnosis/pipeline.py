@@ -187,8 +187,9 @@ DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")
 def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     """Is the force's dependence on the deflection outside the library? (None, or (held-out error, what it replaced))
 
-    The model's depth laws (hunt_crossley, cubic_stiffness; the linear spring
-    where hunt_crossley replaced it) are replaced by a free one: the linear
+    Asked only of a model that has a depth law. Its depth laws
+    (hunt_crossley, cubic_stiffness; the linear spring where hunt_crossley
+    replaced it) are replaced by a free one: the linear
     spring plus ramps max(0, x_e − κ_j) at ``knots`` quantiles of the
     deflection (a linear spline in x_e through zero, any continuous
     stiffness law to within its knots), at the force-step contact points.
@@ -205,6 +206,8 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     st = fit.state
     parsed = [T.parse_spec(x) for x in st.specs]
     had = [p.name for p in parsed if p.name in DEPTH_LAWS]
+    if not had:   # the question is whether the depth law chosen is the right law; with none chosen, other
+        return None   # effects still to find (a preload, the contact geometry) would pass for a depth law
     specs = [p.spec for p in parsed if p.name not in DEPTH_LAWS]
     kept = [T.parse_spec(x).name for x in specs]
     for b in ("stiffness", "damping"):      # a law that replaced the spring and damper gives them back
@@ -227,8 +230,7 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     folds = int(np.sum(s_new < s_old))
     ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
     if ratio <= 0.64 and folds >= e.K - 1:
-        return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), \
-            (" + ".join(had) if had else "the linear spring")
+        return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), " + ".join(had)
     return None
 
 
@@ -330,10 +332,10 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
     return chosen, steps, cur
 
 
-# a chosen effect and the simpler library effect it can stand in for on a record that hardly excites the
-# difference (stribeck whose decay speed is above the speeds seen is a coulomb; a soft-contact law with n
-# near 1 and each contact's position refitted, a hardening spring)
-SIMPLER = {"stribeck": ("coulomb",), "hunt_crossley": ("cubic_stiffness",)}
+# a chosen effect and the simpler library effect nested in it, which it stands in for on a record that hardly
+# excites the difference (stribeck whose decay speed is above the speeds seen is a coulomb). Look-alikes that are
+# not nested (hunt_crossley and cubic_stiffness) are different laws: a tie between them is no reason to swap
+SIMPLER = {"stribeck": ("coulomb",)}
 
 
 def _swap_simpler(dg: Search, cur, chosen: list, lib, steps: list):
