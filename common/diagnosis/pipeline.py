@@ -300,36 +300,46 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
     steps: list[dict] = []
     cur, cur_ranked, cur_rec = fit, ranked, rec
     for _pass in range(3):
-        while cur_rec and len(chosen) < max_steps:
-            c = next((x for x in cur_ranked if x.effect == cur_rec), None)
-            if c is None:
-                break
-            new = dg.fit(c.state)
-            chosen.append(c.effect)
-            steps.append({"step": "add", "effect": c.effect, "spec": c.spec, "rms_error_N": new.rms_error_N})
-            for name in chosen[:-1]:
-                st_wo = effect_for_name(name).without(new.state, name)
-                if st_wo is None:
-                    continue
-                f_wo = dg.fit(st_wo)
-                if f_wo.rms_error_N <= 1.02 * new.rms_error_N and dg.eng.paired_z(f_wo.residual, new.residual) < 2.0:
-                    chosen.remove(name)
-                    steps.append({"step": "drop", "effect": name, "rms_error_N": f_wo.rms_error_N})
-                    new = f_wo
-                    break
-            cur = new
-            dg.progress(f"set selection: {' + '.join(chosen)}", None)
-            cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
-            cur_ranked = V.rank(dg.eng, cands, noise)
-            cur_rec, _ = V.recommend(cur_ranked, cur, noise)
-        swapped = _swap_simpler(dg, cur, chosen, lib, steps)
+        cur = _forward(dg, cur, cur_ranked, cur_rec, chosen, lib, noise, steps, max_steps)
+        swapped = _swap_simpler(dg, cur, chosen, lib, noise, steps, max_steps)
         if swapped is None:
             break
         cur = swapped
-        cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
-        cur_ranked = V.rank(dg.eng, cands, noise)
-        cur_rec, _ = V.recommend(cur_ranked, cur, noise)
+        cur_ranked, cur_rec = _next(dg, cur, chosen, lib, noise)
     return chosen, steps, cur
+
+
+def _next(dg: Search, cur, chosen, lib, noise, exclude=()):
+    """The library against ``cur``: ranked candidates and the recommendation rule's pick."""
+    cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen
+                                           and n.split("(")[0].strip() not in exclude])
+    ranked = V.rank(dg.eng, cands, noise)
+    return ranked, V.recommend(ranked, cur, noise)[0]
+
+
+def _forward(dg: Search, cur, cur_ranked, cur_rec, chosen, lib, noise, steps, max_steps, exclude=()):
+    """Forward steps (each followed by the backward check) from ``cur`` until nothing is recommended."""
+    while cur_rec and len(chosen) < max_steps:
+        c = next((x for x in cur_ranked if x.effect == cur_rec), None)
+        if c is None:
+            break
+        new = dg.fit(c.state)
+        chosen.append(c.effect)
+        steps.append({"step": "add", "effect": c.effect, "spec": c.spec, "rms_error_N": new.rms_error_N})
+        for name in chosen[:-1]:
+            st_wo = effect_for_name(name).without(new.state, name)
+            if st_wo is None:
+                continue
+            f_wo = dg.fit(st_wo)
+            if f_wo.rms_error_N <= 1.02 * new.rms_error_N and dg.eng.paired_z(f_wo.residual, new.residual) < 2.0:
+                chosen.remove(name)
+                steps.append({"step": "drop", "effect": name, "rms_error_N": f_wo.rms_error_N})
+                new = f_wo
+                break
+        cur = new
+        dg.progress(f"set selection: {' + '.join(chosen)}", None)
+        cur_ranked, cur_rec = _next(dg, cur, chosen, lib, noise, exclude)
+    return cur
 
 
 # a chosen effect and the simpler library effect nested in it, which it stands in for on a record that hardly
@@ -338,14 +348,18 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
 SIMPLER = {"stribeck": ("coulomb",)}
 
 
-def _swap_simpler(dg: Search, cur, chosen: list, lib, steps: list):
-    """Swap step of the stepwise selection: an effect of the set replaced by a simpler look-alike.
+def _swap_simpler(dg: Search, cur, chosen: list, lib, noise, steps: list, max_steps: int):
+    """Swap step of the stepwise selection: an effect of the set replaced by the simpler one nested in it.
 
-    The simpler effect (fewer parameters) takes the place of the chosen one
-    when the model with it fits about as well — held-out error at most 2 %
-    higher and not significantly higher (paired z < 2), the rule the backward
-    step uses to drop an effect — and leaves its parameters plausible. The
-    set is changed in place; returns the new fit, or None when nothing was swapped.
+    The simpler effect takes the place of the chosen one when the model with
+    it fits about as well — held-out error at most 2 % higher and not
+    significantly higher (paired z < 2), the rule the backward step uses to
+    drop an effect — and leaves its parameters plausible; or when the set
+    completed from it by forward steps (without the effect it replaced) does:
+    a stribeck whose decay stands in for coulomb and part of a quadratic
+    damping is worth less than coulomb + quadratic_damping that fit as well.
+    The set is changed in place; returns the new fit, or None when nothing was
+    swapped.
     """
     names = [n.split("(")[0].strip() for n in lib]
     for i, name in enumerate(list(chosen)):
@@ -363,10 +377,19 @@ def _swap_simpler(dg: Search, cur, chosen: list, lib, steps: list):
             if not c.plausible:
                 continue
             new = dg.fit(c.state)
-            if new.rms_error_N <= 1.02 * cur.rms_error_N and dg.eng.paired_z(new.residual, cur.residual) < 2.0:
-                chosen[i] = alt
-                steps.append({"step": "swap", "effect": alt, "replaces": name, "rms_error_N": new.rms_error_N})
-                return new
+            trial = chosen[:i] + [alt] + chosen[i + 1:]
+            trial_steps = [{"step": "swap", "effect": alt, "replaces": name, "rms_error_N": new.rms_error_N}]
+            if not (new.rms_error_N <= 1.02 * cur.rms_error_N and dg.eng.paired_z(new.residual, cur.residual) < 2.0):
+                ranked, rec = _next(dg, new, trial, lib, noise, exclude=(name,))
+                if not rec:
+                    continue
+                new = _forward(dg, new, ranked, rec, trial, lib, noise, trial_steps, max_steps, exclude=(name,))
+                if not (new.rms_error_N <= 1.02 * cur.rms_error_N
+                        and dg.eng.paired_z(new.residual, cur.residual) < 2.0):
+                    continue
+            chosen[:] = trial
+            steps.extend(trial_steps)
+            return new
     return None
 
 
