@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -96,9 +97,27 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     noise = prep.noise_floor_N
     summary = V.phase_summary(prep, dg.eng, fit)
     rec, rec_text = V.recommend(ranked, fit, noise)
+    pair = _implausible_pair(dg, fit, ranked, lib, noise)
+    if pair is not None:
+        rec, rec_text = pair
     chosen, chain, final = _select_set(dg, fit, ranked, rec, lib, noise) if rec else ([], [], fit)
+    free_law = _free_depth_law_wins(dg, final, noise)
+    if free_law is not None:
+        rms_s, names = free_law
+        best_rms = final.rms_error_N
+        rec, chosen, chain, final = None, [], [], fit
+        rec_text = (f"no effect recommended: the force depends on the deflection in a way no library effect has — a "
+                    f"free depth law (a linear spline in the deflection) in place of {names} leaves {rms_s:.3g} N "
+                    f"({rms_s / noise:.2g}x the noise floor) where the best set of library effects leaves "
+                    f"{best_rms:.3g} N; the missing effect is "
+                    "probably not in the library (a layered material, or a second contact at some depth?)")
+    elif rec is None and any(n.startswith("sensor drift") for n in prep.notes):
+        rec_text += ("; the free-motion force level drifts (see the notes): a sensor drift, not in the library — "
+                     "tared piecewise before the fit, not an effect of the object")
     if chosen:
         if chosen[0] != rec:
+            rec_text = (f"add {chosen[0]} (the set selection ends without {rec}, which a look-alike or the rest of "
+                        "the set stands in for: see the whole set below); " + rec_text)
             rec = chosen[0]
         if len(chosen) > 1 or final.rms_error_N > 1.2 * noise:
             rec_text += (f"; the whole set (forward–backward selection, each step confirmed by held-out CV): "
@@ -114,6 +133,107 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     )
 
 
+def _implausible_pair(dg: Search, fit, ranked, lib, noise):
+    """An effect that is implausible alone but plausible with a second one: the pair, chosen jointly.
+
+    A missing effect bends the parameters of the others: a sensor delay makes
+    hunt_crossley's damping λ negative (f(t − d) ≈ f − d·ḟ), a delay or an
+    unmodelled spring flips the mass. When the best consistent candidate is
+    implausible only in its linear parameters and clearly better (≥ 20 % less
+    held-out error) than the best plausible one (or than the model, when none
+    is plausible), every library effect is tried with it; a pair whose joint
+    fit has every excited parameter plausible, that lowers the error
+    consistently and significantly below that plausible alternative (by
+    ≥ 20 %), is recommended (the first of the two; the set selection adds the
+    second). None otherwise.
+    """
+    meaningful = [c for c in ranked if c.significant and c.reduction >= 0.10]
+    if not meaningful:
+        return None
+    plausible = [c for c in meaningful if c.plausible]
+    ref = plausible[0] if plausible else None
+    ref_rms = ref.rms_error_N if ref is not None else fit.rms_error_N
+    bad = [c for c in meaningful if not c.plausible and "n" not in c.implausible
+           and not any(p.endswith("_s") for p in c.implausible) and c.rms_error_N < 0.8 * ref_rms]
+    if not bad:
+        return None
+    c = min(bad, key=lambda x: x.rms_error_N)
+    f_c = dg.fit(c.state)
+    others = [n for n in lib if n.split("(")[0].strip() != c.effect]
+    best = None
+    for a in sorted(dg.candidates(f_c.state, f_c, others), key=lambda x: x.rms_error_N):
+        if not (a.significant and a.reduction >= 0.10):
+            continue
+        f_a = dg.fit(a.state)
+        if f_a.implausible or f_a.rms_error_N >= 0.8 * ref_rms:
+            continue
+        z = dg.eng.paired_z(ref.residual if ref is not None else fit.residual, f_a.residual)
+        if z >= 2.0:
+            best = (a, f_a)
+            break
+    if best is None:
+        return None
+    a, f_a = best
+    alt = f"; {ref.effect} alone leaves {ref.rms_error_N:.3g} N" if ref is not None else ""
+    return c.effect, (f"add {c.effect}, then {a.effect}: together they cut the held-out error to "
+                      f"{f_a.rms_error_N:.3g} N ({1 - f_a.rms_error_N / fit.rms_error_N:.0%} removed) with every "
+                      f"parameter plausible; {c.effect} alone makes {', '.join(c.implausible)} implausible, the "
+                      f"bend that the missing {a.effect} leaves in it{alt}")
+
+
+DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")
+
+
+def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
+    """Is the force's dependence on the deflection outside the library? (None, or (held-out error, what it replaced))
+
+    Asked only of a model that has a depth law. Its depth laws
+    (hunt_crossley, cubic_stiffness; the linear spring where hunt_crossley
+    replaced it) are replaced by a free one: the linear
+    spring plus ramps max(0, x_e − κ_j) at ``knots`` quantiles of the
+    deflection (a linear spline in x_e through zero, any continuous
+    stiffness law to within its knots), at the force-step contact points.
+    When that fits clearly better on held-out data — the model error above
+    the noise (> 1.2× the floor), better in at least K−1 of the K folds and
+    the median fold's squared error at most 0.64× the model's (20 % off its
+    RMS) — the library's depth laws do not describe this object and none is
+    recommended. A library law
+    that is right leaves the spline nothing to gain (the spline is only an
+    approximation of it; hunt_crossley's depth-dependent damping it lacks).
+    """
+    if not noise > 0 or fit.rms_error_N <= 1.2 * noise:
+        return None
+    st = fit.state
+    parsed = [T.parse_spec(x) for x in st.specs]
+    had = [p.name for p in parsed if p.name in DEPTH_LAWS]
+    if not had:   # the question is whether the depth law chosen is the right law; with none chosen, other
+        return None   # effects still to find (a preload, the contact geometry) would pass for a depth law
+    specs = [p.spec for p in parsed if p.name not in DEPTH_LAWS]
+    kept = [T.parse_spec(x).name for x in specs]
+    for b in ("stiffness", "damping"):      # a law that replaced the spring and damper gives them back
+        if b not in kept:
+            specs.append(b)
+    shift = 0.0 if "hunt_crossley" in had and st.rest_position_m is None else st.contact_shift_m
+    ns = ModelState(specs, shift, st.force_delay_s, (), st.rest_position_m)
+    e = dg.eng
+    xe, xd, xdd = e.state_arrays(ns)
+    pos = xe[xe > 0]
+    if len(pos) < 50:
+        return None
+    kn = np.unique(np.quantile(pos, np.linspace(0.1, 0.85, knots)))
+    A = np.hstack([e.columns(list(T.Model(specs).terms), xe, xd, xdd), np.maximum(xe[:, None] - kn[None, :], 0.0)])
+    res, _, _ = e.cv(A)
+    # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so the
+    # verdict is the folds' (most of them better, the median fold's squared error at most 0.64× = 20 % off the RMS)
+    s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
+    s_old = np.bincount(e.fold, weights=fit.residual * fit.residual, minlength=e.K)
+    folds = int(np.sum(s_new < s_old))
+    ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
+    if ratio <= 0.64 and folds >= e.K - 1:
+        return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), " + ".join(had)
+    return None
+
+
 def _flip_geometry(dg: Search, fit):
     """``fit`` refitted with the other contact geometry (None where it cannot be)."""
     eff = effect_for_name("contact_position")
@@ -124,13 +244,24 @@ def _flip_geometry(dg: Search, fit):
     if not eff.offered(dg, st):
         return None
     c = eff.evaluate(dg, st, fit, list(T.Model(st.specs).terms), [True])[0]
-    return dg.fit(c.state) if _rest_possible(dg, c.state.rest_position_m) else None
+    return dg.fit(c.state) if _rest_possible(dg, c.state.rest_position_m, fit) else None
 
 
-def _rest_possible(dg: Search, X) -> bool:
-    """A rest position beyond every contact's force step would mean force before the object is reached."""
+def _rest_possible(dg: Search, X, fit=None) -> bool:
+    """A rest position beyond every contact's force step would mean force before the object is reached.
+
+    The force step locates a contact only to within the deflection at which
+    the spring's force rises out of the noise (3 σ / k, with the model's
+    stiffness k): a rest position up to that far beyond the last force step
+    is as possible as one before it.
+    """
     xc = [ep.contact_position_m for ep in dg.prep.episodes]
-    return X is not None and bool(xc) and X <= max(xc)
+    tol = 0.0
+    if fit is not None and "stiffness" in fit.param_names:
+        k = float(fit.theta[fit.param_names.index("stiffness")])
+        if k > 0 and dg.prep.noise_floor_N > 0:
+            tol = 3.0 * dg.prep.noise_floor_N / k
+    return X is not None and bool(xc) and X <= max(xc) + tol
 
 
 def _contact_geometry(dg: Search, fit, X: float):
@@ -168,6 +299,26 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
     chosen: list[str] = []
     steps: list[dict] = []
     cur, cur_ranked, cur_rec = fit, ranked, rec
+    for _pass in range(3):
+        cur = _forward(dg, cur, cur_ranked, cur_rec, chosen, lib, noise, steps, max_steps)
+        swapped = _swap_simpler(dg, cur, chosen, lib, noise, steps, max_steps)
+        if swapped is None:
+            break
+        cur = swapped
+        cur_ranked, cur_rec = _next(dg, cur, chosen, lib, noise)
+    return chosen, steps, cur
+
+
+def _next(dg: Search, cur, chosen, lib, noise, exclude=()):
+    """The library against ``cur``: ranked candidates and the recommendation rule's pick."""
+    cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen
+                                           and n.split("(")[0].strip() not in exclude])
+    ranked = V.rank(dg.eng, cands, noise)
+    return ranked, V.recommend(ranked, cur, noise)[0]
+
+
+def _forward(dg: Search, cur, cur_ranked, cur_rec, chosen, lib, noise, steps, max_steps, exclude=()):
+    """Forward steps (each followed by the backward check) from ``cur`` until nothing is recommended."""
     while cur_rec and len(chosen) < max_steps:
         c = next((x for x in cur_ranked if x.effect == cur_rec), None)
         if c is None:
@@ -187,10 +338,59 @@ def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):
                 break
         cur = new
         dg.progress(f"set selection: {' + '.join(chosen)}", None)
-        cands = dg.candidates(cur.state, cur, [n for n in lib if n.split("(")[0].strip() not in chosen])
-        cur_ranked = V.rank(dg.eng, cands, noise)
-        cur_rec, _ = V.recommend(cur_ranked, cur, noise)
-    return chosen, steps, cur
+        cur_ranked, cur_rec = _next(dg, cur, chosen, lib, noise, exclude)
+    return cur
+
+
+# a chosen effect and the simpler library effect nested in it, which it stands in for on a record that hardly
+# excites the difference (stribeck whose decay speed is above the speeds seen is a coulomb). Look-alikes that are
+# not nested (hunt_crossley and cubic_stiffness) are different laws: a tie between them is no reason to swap
+SIMPLER = {"stribeck": ("coulomb",)}
+
+
+def _swap_simpler(dg: Search, cur, chosen: list, lib, noise, steps: list, max_steps: int):
+    """Swap step of the stepwise selection: an effect of the set replaced by the simpler one nested in it.
+
+    The simpler effect takes the place of the chosen one when the model with
+    it fits about as well — held-out error at most 2 % higher and not
+    significantly higher (paired z < 2), the rule the backward step uses to
+    drop an effect — and leaves its parameters plausible; or when the set
+    completed from it by forward steps (without the effect it replaced) does:
+    a stribeck whose decay stands in for coulomb and part of a quadratic
+    damping is worth less than coulomb + quadratic_damping that fit as well.
+    The set is changed in place; returns the new fit, or None when nothing was
+    swapped.
+    """
+    names = [n.split("(")[0].strip() for n in lib]
+    for i, name in enumerate(list(chosen)):
+        for alt in SIMPLER.get(name, ()):
+            if alt in chosen or alt not in names:
+                continue
+            st_wo = effect_for_name(name).without(cur.state, name)
+            if st_wo is None:
+                continue
+            f_wo = dg.fit(st_wo)
+            try:
+                c = dg.candidates(f_wo.state, f_wo, [], only=alt)[0]
+            except ValueError:
+                continue
+            if not c.plausible:
+                continue
+            new = dg.fit(c.state)
+            trial = chosen[:i] + [alt] + chosen[i + 1:]
+            trial_steps = [{"step": "swap", "effect": alt, "replaces": name, "rms_error_N": new.rms_error_N}]
+            if not (new.rms_error_N <= 1.02 * cur.rms_error_N and dg.eng.paired_z(new.residual, cur.residual) < 2.0):
+                ranked, rec = _next(dg, new, trial, lib, noise, exclude=(name,))
+                if not rec:
+                    continue
+                new = _forward(dg, new, ranked, rec, trial, lib, noise, trial_steps, max_steps, exclude=(name,))
+                if not (new.rms_error_N <= 1.02 * cur.rms_error_N
+                        and dg.eng.paired_z(new.residual, cur.residual) < 2.0):
+                    continue
+            chosen[:] = trial
+            steps.extend(trial_steps)
+            return new
+    return None
 
 
 def fit_base_lstsq(prep: Prepared, model: Sequence[str] = T.BASE_TERMS):
