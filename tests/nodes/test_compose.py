@@ -9,17 +9,18 @@ reaches the slave only through netem.
 
 With a Docker engine (``dockerd`` is started here when it is installed, we
 are root and none runs, and stopped afterwards; ``make test`` installs
-Debian's docker.io, docker-compose and debootstrap when root): the image is
-built as ``make image`` builds it (docker/build_image.py: wheelhouse from this
-venv, the offline Debian base when python:3.11-slim cannot be pulled), the
+Debian's docker.io, docker-compose and mmdebstrap when root): the image is
+built once per session as ``make image`` builds it (docker/build_image.py:
+wheelhouse and the project's wheel from this venv and its sources, the offline
+Debian base when python:3.11-slim cannot be pulled), the
 three containers run a short scenario with ``compose up``, plain and over
 mutual TLS with access control, and the report of each
 (``teleop demo --report-only``) agrees with ``teleop demo`` on the same
 scenario. Time: 2-4 min with the base image made (2 compose runs of 25 s
 and the `teleop demo` run they are compared with, which the demo's own test
 in test_nodes.py shares; start-up and reports; a run whose loops missed
-> 20 % of their periods is repeated once); the first time on a machine add 3-4 min for the base (debootstrap)
-and 1-2 min for the image.
+> 20 % of their periods is repeated once); the first time on a machine add 0.5-1.5 min for the base
+(mmdebstrap; debootstrap 1-4 min) and 15-25 s for the image (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -219,7 +220,12 @@ def test_dockerfile_takes_the_base_as_an_argument_and_installs_from_a_wheelhouse
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^ARG BASE=python:3\.11-slim$", text, re.M)
     assert re.search(r"^FROM \$\{BASE\}", text, re.M)
-    assert "pip install --no-index --find-links /tmp/wheelhouse ." in text
+    # the project's wheel that build_image.py built on the host from these sources, in its own layer after the
+    # dependencies'; without it, built here from the sources (offline from the wheelhouse, or from an index)
+    assert "COPY pyproject.toml dist* /tmp/dist/" in text
+    assert 'pip install --no-compile --no-index --find-links /tmp/wheelhouse "$own"' in text
+    assert "pip install --no-compile --no-index --find-links /tmp/wheelhouse . " in text
+    assert text.index("COPY pyproject.toml wheelhouse*") < text.index("COPY common") < text.index("COPY pyproject.toml dist*")
     assert 'ENTRYPOINT ["teleop"]' in text
     for pkg in ("common", "master", "slave", "netem"):
         assert re.search(rf"^COPY {pkg} ", text, re.M), pkg
@@ -232,6 +238,27 @@ def _build_image_module():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def test_the_offline_base_is_made_by_mmdebstrap_when_installed_else_debootstrap(monkeypatch):
+    bi = _build_image_module()
+    have = {"mmdebstrap", "debootstrap"}
+    monkeypatch.setattr(bi.shutil, "which", lambda name: f"/usr/bin/{name}" if name in have else None)
+    assert bi.base_tool() == "mmdebstrap"
+    have.discard("mmdebstrap")
+    assert bi.base_tool() == "debootstrap"
+    have.clear()
+    assert bi.base_tool() is None
+    cmd = bi.mmdebstrap_cmd("http://mirror.example/debian")
+    assert cmd[0] == "mmdebstrap" and cmd[-3:] == ["bookworm", "-", "http://mirror.example/debian"]  # tar on stdout
+    assert "--variant=minbase" in cmd and "--include=python3,python3-venv" in cmd  # as the debootstrap base
+    assert "--dpkgopt=force-unsafe-io" in cmd
+
+
+def test_the_base_is_put_together_in_ram_when_a_tmpfs_has_room_and_allows_exec(tmp_path):
+    bi = _build_image_module()
+    assert bi.scratch_dir((str(tmp_path / "absent"), str(tmp_path))) == str(tmp_path)
+    assert bi.scratch_dir((str(tmp_path),), need_bytes=1 << 62) == bi.tempfile.gettempdir()  # no room anywhere
 
 
 def test_the_offline_base_is_made_from_the_bookworm_mirror_apt_already_uses(tmp_path):
