@@ -23,20 +23,21 @@ RUN pipwhl=$(ls /tmp/wheelhouse/pip-*.whl 2> /dev/null | head -n 1); \
     if [ -n "$pipwhl" ]; then python "$pipwhl/pip" install --quiet --no-compile --no-index "$pipwhl"; \
     else python -m ensurepip; fi \
  && { deps=$(ls /tmp/wheelhouse/*.whl 2> /dev/null | grep -v -e '/teleop_vpm-' -e '/pip-') || exit 0; \
-      pip install --no-compile --no-index --find-links /tmp/wheelhouse $deps; }
+      python -m pip install --no-compile --no-index --find-links /tmp/wheelhouse $deps; }
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY master ./master
 COPY slave ./slave
 COPY netem ./netem
 # the project: its wheel built from these sources on the host (dist/, as build_image.py makes it: no build
-# back-end in the image), else built here from the sources (from the wheelhouse's setuptools, or an index)
+# back-end in the image; or one in the wheelhouse), else built here from the sources (from the wheelhouse's
+# setuptools, or an index)
 COPY pyproject.toml dist* /tmp/dist/
-RUN own=$(ls /tmp/dist/teleop_vpm-*.whl 2> /dev/null | head -n 1); \
-    if [ -n "$own" ]; then pip install --no-compile --no-index --find-links /tmp/wheelhouse "$own"; \
+RUN own=$(ls /tmp/dist/teleop_vpm-*.whl /tmp/wheelhouse/teleop_vpm-*.whl 2> /dev/null | head -n 1); \
+    if [ -n "$own" ]; then python -m pip install --no-compile --no-index --find-links /tmp/wheelhouse "$own"; \
     elif ls /tmp/wheelhouse/*.whl > /dev/null 2>&1; then \
-      pip install --no-compile --no-index --find-links /tmp/wheelhouse . ; \
-    else pip install . ; fi \
+      python -m pip install --no-compile --no-index --find-links /tmp/wheelhouse . ; \
+    else python -m pip install . ; fi \
  && teleop --help > /dev/null
 WORKDIR /out
 
