@@ -1,7 +1,9 @@
 # teleop-vpm: one image for the three nodes (teleop slave | netem | master).
 #   make image                          (wheelhouse and the project's wheel from the host + this build; an offline
 #                                        Debian base when python:3.11-slim cannot be pulled: docker/build_image.py)
-#   docker build -t teleop-vpm .        (with a package index, or with wheelhouse/ present)
+#   docker build -t teleop-vpm .        (with a package index, or with wheelhouse/ present; a dist/*.whl left from
+#                                        an earlier make image is installed instead of the sources: make image
+#                                        rebuilds it, a plain docker build does not - remove dist/ first)
 #   docker compose up                   (compose.yaml: slave, netem, master; the demo's defaults)
 # BASE: any image with python3 3.11 and its venv module (python:3.11-slim, or Debian bookworm with python3-venv).
 # One stage (the classic builder has no build mounts): a second stage copying /opt/teleop over cost 10-15 s of
