@@ -45,6 +45,7 @@ class FakeSlave:
         self.pub_params = self.session.declare_publisher(wire.key(robot, "params"))
         self.token = self.session.liveliness().declare_token(wire.alive_key(robot, "slave"))
         self.seq = 0
+        self.hold: dict = {}  # fields the 100 Hz stream itself carries while set (a hostile value held, not a burst)
         self.t0 = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -75,7 +76,7 @@ class FakeSlave:
             if target > now:
                 time.sleep(target - now)
             k += 1
-            self.put_state()
+            self.put_state(**self.hold)
 
     def kill(self) -> None:
         self._stop.set()
@@ -143,8 +144,12 @@ def test_item2_3_hostile_params_and_states_neither_stop_the_master_nor_push_the_
 
 def test_item3_direct_mode_caps_a_measured_force_of_1e300(tmp_path):
     def inject(fake):
-        for _ in range(5):
-            fake.put_state(f_s=1e300)
+        # held by the stream for 0.5 s (~50 states), not a burst of 5: the master drains every state that arrived
+        # before a period and reflects the newest, so a burst followed within one period by f_s = 0 (a loaded
+        # machine delays a period by more than the 10 ms between states) was never reflected (flaky under load)
+        fake.hold = {"f_s": 1e300}
+        time.sleep(0.5)
+        fake.hold = {}
 
     stats, _sent_after, alive = _run_hostile_master(tmp_path, "direct", inject)
     h = stats["haptic"]
