@@ -139,7 +139,9 @@ class Inbox:
         # most payload bytes queued at once: a payload that would go beyond is dropped uncopied and counted in
         # ``over_budget`` (the callback only adds to bytes_in, the drain only to bytes_out: no lock)
         self.max_bytes = None if max_bytes is None else int(max_bytes)
-        self.bytes_in = self.bytes_out = 0
+        # bytes_dropped: payloads pushed out of a full queue by the callback (given back to the budget, or a long
+        # run at maxlen would shrink it for good)
+        self.bytes_in = self.bytes_out = self.bytes_dropped = 0
         self.over_budget = 0
         # {channel (a key's last segment): most bytes}: a payload over its limit is not copied out of Zenoh (its
         # length is read without a copy); an :class:`Oversize` of its length is queued instead, for the loop to
@@ -158,15 +160,18 @@ class Inbox:
         q = self.q
         if len(q) >= self.maxlen:
             try:
-                q.popleft()
+                old = q.popleft()
             except IndexError:  # pragma: no cover - drained meanwhile
                 pass
+            else:
+                if self.max_bytes is not None:
+                    self.bytes_dropped += len(old[2])
             self.dropped += 1
         key = str(sample.key_expr)
         payload = sample.payload
         if self.max_bytes is not None:
             n = len(payload)
-            if self.bytes_in - self.bytes_out + n > self.max_bytes:
+            if self.bytes_in - self.bytes_out - self.bytes_dropped + n > self.max_bytes:
                 self.over_budget += 1
                 return
             self.bytes_in += n
