@@ -22,8 +22,10 @@
 # uses, stats JSON). With --abort-on-container-exit the others stop when the
 # master ends; Ctrl-C or `docker compose down` stops all: the nodes get
 # SIGINT and stop cleanly.
-# Accepted by compose v2 and by Debian's docker-compose 1.29 (hence no
-# top-level name: the project is named after the folder, or -p NAME).
+# Written for the Compose Specification (compose v2) and Debian's docker-compose
+# 1.29 (hence no top-level name: the project is named after the folder, or -p
+# NAME); the tests run it with 1.29 only (compose v2 is not installable on the
+# machines this was built on).
 # compose.mtls.yaml: the same over mutual TLS with access control.
 
 services:

@@ -106,5 +106,5 @@ def workdir(tag: str) -> Path:
 
 
 def loop_fields(summary: dict) -> dict:
-    keys = ("ticks", "p50_ms", "p99_ms", "p999_ms", "max_ms", "missed", "missed_pct", "cpu_pct", "window_s")
+    keys = ("ticks", "p50_ms", "p99_ms", "p999_ms", "max_ms", "missed", "missed_pct", "work_max_ms", "cpu_pct", "window_s")
     return {k: summary.get(k) for k in keys}
