@@ -24,6 +24,12 @@ that seed, so a record is the same in every run whatever ``--jobs``:
   slide joint, the engine's soft contact), every library effect and the four
   outside ones; a second HOLD-OUT, never tuned on. Skipped with one line when
   ``mujoco`` is not installed (``pip install -e '.[mujoco]'``).
+* ``holdout2`` (only when named; not in the default list): ``tests/helpers/gen_holdout2.py``,
+  a fresh HOLD-OUT written apart from the diagnosis and the other generators
+  (an operator's hand impedance drives the arm, rigid inelastic contact with a
+  tissue-like object, palpation motions, exponential integrator, strain gauge,
+  jittered sample times), every library effect and the four outside ones; read
+  only its aggregate line, never its records (see its docstring).
 
 Cases: effect-free, one library effect, two, three (distinct, drawn uniformly
 among what the generator can inject), or one outside-library effect
@@ -113,7 +119,7 @@ from common import diagnosis as D  # noqa: E402
 from common import terms as T  # noqa: E402
 from common.app import lockstep as SIM  # noqa: E402
 from common.app import scenario as S  # noqa: E402
-from tests.helpers import csvgen, gen_holdout, gen_impact, gen_mujoco  # noqa: E402
+from tests.helpers import csvgen, gen_holdout, gen_holdout2, gen_impact, gen_mujoco  # noqa: E402
 
 LIB = ("coulomb", "stribeck", "hunt_crossley", "cubic_stiffness", "quadratic_damping", "preload", "force_delay",
        "contact_position")
@@ -132,6 +138,7 @@ GEN_EFFECTS = {
     "impact": (LIB, OUTSIDE),
     "holdout": (LIB, OUTSIDE),
     "mujoco": (LIB, OUTSIDE),
+    "holdout2": (gen_holdout2.LIBRARY, gen_holdout2.OUTSIDE),
 }
 ALL_GENERATORS = ("sim", "csvgen", "impact", "holdout")
 
@@ -273,13 +280,21 @@ def make_holdout(rng, seed, effects):
     return r.t, r.x, r.f, dict(r.main), scale, {"noise_N": r.params["noise_N"]}
 
 
-def make_mujoco(rng, seed, effects):
-    r = gen_mujoco.generate(effects, seed=int(seed % 2**31))
+def _with_scale(r):
+    """A record that carries its own ``scale`` (gen_mujoco, gen_holdout2)."""
     return r.t, r.x, r.f, dict(r.main), dict(r.scale), {"noise_N": r.params["noise_N"]}
 
 
+def make_mujoco(rng, seed, effects):
+    return _with_scale(gen_mujoco.generate(effects, seed=int(seed % 2**31)))
+
+
+def make_holdout2(rng, seed, effects):
+    return _with_scale(gen_holdout2.generate(effects, seed=int(seed % 2**31)))
+
+
 MAKERS = {"sim": make_sim, "csvgen": make_csvgen, "impact": make_impact, "holdout": make_holdout,
-          "mujoco": make_mujoco}
+          "mujoco": make_mujoco, "holdout2": make_holdout2}
 
 
 # ---------------------------------------------------------------------------
@@ -610,7 +625,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300, help="records (default 300)")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--generators", default=",".join(ALL_GENERATORS), help="comma-separated: " + ", ".join(MAKERS) + " (default: all but mujoco)")
+    ap.add_argument("--generators", default=",".join(ALL_GENERATORS), help="comma-separated: " + ", ".join(MAKERS) + " (default: all but mujoco and holdout2)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (1 or 2; the machine is shared)")
     ap.add_argument("--json", metavar="FILE", default=None, help="write summary and per-record results here")
     ap.add_argument("--no-peers", action="store_true", help="skip SysIdentPy and pysindy")
