@@ -17,8 +17,8 @@ that seed, so a record is the same in every run whatever ``--jobs``:
   outside: layered (its ``extra_force``) and drift (added to the force).
 * ``impact``: ``tests/helpers/gen_impact.py`` (PD arm, stiff contact, impacts,
   bounces), every library effect and the four outside ones.
-* ``holdout``: ``tests/helpers/gen_holdout.py``; the HOLD-OUT: read only its aggregate
-  line, never its records, while tuning (see its docstring).
+* ``holdout``: ``tests/helpers/gen_holdout.py``; a development generator since
+  2026-12-22 (a hold-out before; see its docstring).
 * ``mujoco`` (only when named; not in the default list): ``tests/helpers/gen_mujoco.py``,
   the MuJoCo physics engine (probe on a position actuator, block on a sprung
   slide joint, the engine's soft contact), every library effect and the four

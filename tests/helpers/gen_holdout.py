@@ -1,13 +1,17 @@
-"""HOLD-OUT generator for the diagnosis accuracy benchmark. Do not tune on it.
+DEVELOPMENT generator for the diagnosis accuracy benchmark (a hold-out until 2026-12-22).
 
-Rule: the records this module makes must NEVER be inspected (plotted, diagnosed
-one by one, their failures read) while the diagnosis (``common/diagnosis.py``
-or its successor package) or its thresholds are being tuned. Its only use is
-the aggregate figure of ``bench/bench_diagnosis_accuracy.py --generators
-holdout``, read after a change is finished. A diagnosis that is right on the
-other generators and wrong here was fitted to them. If this generator was
-looked at while tuning, say so where the figures are reported, and write a new
-hold-out.
+Rule (the lead's, 2026-12-22): this generator's aggregate was read while the
+diagnosis was tuned and the method failed on it, so it is no longer a
+hold-out: its records and failures MAY be inspected while tuning, like those
+of ``sim``, ``csvgen`` and ``impact``. The hold-outs are now
+``tests/helpers/gen_mujoco.py`` and ``holdout2``: never run or read the
+diagnosis on their records (not even the aggregate) while tuning. Tuning
+uses seeds 1 and 2 only; seed 3 is read once, after the work is done.
+
+Until 2026-12-22 it injected no effect at all (it asked the dict of effect
+parameters for effect names) and never pinned a contact_position object: every
+record before that was effect-free physics whatever its label
+(tests/sim/test_gen_holdout.py now checks each effect acts).
 
 Written apart from ``tests/helpers/gen_impact.py`` and ``tests/helpers/csvgen.py`` (by the
 same helper, but with other physics, other numerics and other motions; none
@@ -37,7 +41,8 @@ of their code or draws is used):
 
 Usage: ``gen_holdout.generate(effects, seed)`` returns an object with ``t``,
 ``x``, ``f`` (what ``teleop diagnose`` reads), ``effects``, ``main`` (the main
-parameter of each library effect in the library's units) and ``params``.
+parameter of each library effect in the library's units) and ``params``;
+``meta["f_true"]`` is the sensor's output before noise and ADC.
 """
 
 from __future__ import annotations
@@ -208,7 +213,9 @@ def generate(effects=(), seed: int = 0, duration_s: float | None = None, ratio: 
 
     # backlash: the tip follows the drive through play g (the encoder reads the drive)
     x_tip = x_tool
-    if "backlash" in E:
+    # which effects are on: by their names (E holds their parameters, keyed otherwise)
+    has = set(effects).__contains__
+    if has("backlash"):
         g = E["g"]
         x_tip = np.empty(n)
         p = x_tool[0]
@@ -221,8 +228,7 @@ def generate(effects=(), seed: int = 0, duration_s: float | None = None, ratio: 
     v_tip = np.gradient(x_tip, dt)
 
     x_r, m, k, b, k_p, b_p = P["x_r"], P["m"], P["k"], P["b"], P["k_p"], P["b_p"]
-    stop = "preload" in E or "hunt_crossley" in E
-    has = E.__contains__
+    stop = has("preload") or has("hunt_crossley")
 
     def support(y, v, s_rel):
         d = y - x_r
@@ -262,7 +268,7 @@ def generate(effects=(), seed: int = 0, duration_s: float | None = None, ratio: 
 
     h = dt / 2
     y, v, s_rel = x_r, 0.0, 0.0
-    pinned = False
+    pinned = released = False
     was_touching = False
     F = np.empty(n)
     for i in range(n):
@@ -289,8 +295,10 @@ def generate(effects=(), seed: int = 0, duration_s: float | None = None, ratio: 
         if has("contact_position"):
             if pinned and touching:
                 pinned = False
-            elif was_touching and not touching and xt1 < y - 1e-3:
-                y, v, pinned = x_r + E["u"] * rng.uniform(0.5, 1.0), 0.0, True
+            elif was_touching and not touching:
+                released = True   # pinned once the tool is 1 mm clear (not at the release sample itself)
+            if released and not touching and xt1 < y - 1e-3:
+                y, v, pinned, released = x_r + E["u"] * rng.uniform(0.5, 1.0), 0.0, True, False
         was_touching = touching
         F[i] = fp
     t = np.arange(n) * dt
@@ -319,4 +327,4 @@ def generate(effects=(), seed: int = 0, duration_s: float | None = None, ratio: 
     f = np.round((fs + bias + rng.normal(0, sig, n)) / 1e-3) * 1e-3
     x = np.round(x_tool / P["enc_m"]) * P["enc_m"]
     return HoldoutRecord(t=t, x=x, f=f, effects=effects, main=main, params=P, truth_rest_m=x_r,
-                         meta={"generator": "holdout", "seed": seed, "kinds": kinds})
+                         meta={"generator": "holdout", "seed": seed, "kinds": kinds, "f_true": fs + bias})
