@@ -1,4 +1,4 @@
-DEVELOPMENT generator for the diagnosis accuracy benchmark (a hold-out until 2026-12-22).
+"""DEVELOPMENT generator for the diagnosis accuracy benchmark (a hold-out until 2026-12-22).
 
 Rule (the lead's, 2026-12-22): this generator's aggregate was read while the
 diagnosis was tuned and the method failed on it, so it is no longer a
