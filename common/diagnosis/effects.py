@@ -40,6 +40,9 @@ __all__ = ["EFFECTS", "Effect", "Terms", "Shaped", "HuntCrossley", "ForceDelay",
 # spec lists
 
 
+SENSOR_LAG_SAMPLES = 2   # a force_delay shorter than this many samples is the sensor's own filter lag
+
+
 def special_effects() -> list[str]:
     """Candidates that are not linear terms: a sensor lag, and one rest position for all episodes."""
     return ["force_delay", "contact_position"]
@@ -434,10 +437,19 @@ class ForceDelay(Effect):
         notes = []
         if d_all < 0:
             notes.append("d < 0: the position lags the force (a delayed encoder?), not the force sensor")
+        # a lag within SENSOR_LAG_SAMPLES sample periods is what the force sensor's own anti-alias low-pass gives
+        # (a 2nd-order Butterworth with its corner at 0.15 of the sample rate or above lags ≤ 1.5 samples:
+        # group delay √2/(2π f_c)); it is part of the sensor, not a delay to add: not recommended
+        own_lag = not fixed and 0.0 <= d_all < SENSOR_LAG_SAMPLES * s.prep.dt_s
+        if own_lag:
+            notes.append(f"d = {d_all * 1e3:.2g} ms is within {SENSOR_LAG_SAMPLES} samples: the sensor's own "
+                         "low-pass lag, not recommended as an effect")
         spec = f"force_delay(d={d_all:.4g})"
-        return [s.finish(current, "force_delay", spec, self.kind, "state shifted by d", [], res, theta, pred,
-                         model, ns, {"force_delay_s": d_all}, {"force_delay_s": "s"}, [],
-                         0 if fixed else 1, notes)]
+        c = s.finish(current, "force_delay", spec, self.kind, "state shifted by d", [], res, theta, pred,
+                     model, ns, {"force_delay_s": d_all}, {"force_delay_s": "s"}, [], 0 if fixed else 1, notes)
+        if own_lag:
+            c.significant = False
+        return [c]
 
     def retune(self, s, st, model, terms):
         if "force_delay" in st.free:
