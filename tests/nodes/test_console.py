@@ -290,6 +290,10 @@ def test_console_in_headless_chromium_during_a_demo_adds_an_effect_that_reaches_
                 assert not errors, errors
             finally:
                 ctx.close()
+        # all the page had to show is shown: stop the demo now (`kill -INT`, its documented early stop: the nodes
+        # stop cleanly and the report covers what ran) rather than wait out its 60 s, which stay its margin for
+        # the steps above on a loaded machine; a demo run to its end is tested in tests/nodes/test_nodes.py
+        demo.send_signal(signal.SIGINT)
         demo_out, _ = demo.communicate(timeout=120)
         assert demo.returncode == 0, demo_out[-3000:]
     finally:

@@ -1,6 +1,8 @@
 """`teleop sim`: the paper's claims at 15 s one way, determinism, scenario checking."""
 import json
+import multiprocessing
 import subprocess
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
@@ -22,9 +24,13 @@ def paper(paper_full):  # paper_full: tests/conftest.py
     """The paper run beside three other correction modes, 120 s each: ~14 s of lock-step, so the tests that compare
     modes are marked slow (``make test`` runs them, ``make test-fast`` does not: issue 15 wants it ≤ 90 s); the
     claims on the full correction alone read ``paper_full``, which the fast set has anyway."""
-    out = {"full": full_metrics(paper_full)}
-    out.update({c: simulate(scenario.load("paper", {"correction": c}), None, plots=False)
-                for c in ("geometric", "none", "direct")})
+    # the three lock-step runs (deterministic, whatever runs beside them) in two worker processes, the full one's
+    # metrics here meanwhile; spawn, not fork: this process may hold Zenoh's threads from the node tests
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        runs = {c: pool.submit(simulate, scenario.load("paper", {"correction": c}), None, plots=False)
+                for c in ("geometric", "none", "direct")}
+        out = {"full": full_metrics(paper_full)}
+        out.update({c: f.result() for c, f in runs.items()})
     return out
 
 
