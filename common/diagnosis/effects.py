@@ -40,7 +40,13 @@ __all__ = ["EFFECTS", "Effect", "Terms", "Shaped", "HuntCrossley", "ForceDelay",
 # spec lists
 
 
-SENSOR_LAG_SAMPLES = 2   # a force_delay shorter than this many samples is the sensor's own filter lag
+SENSOR_LAG_SAMPLES = 2   # a force_delay shorter than this many samples is the sensor's own filter lag ...
+SENSOR_LAG_MAX_S = 2e-3  # ... and than this: a decimated record (an MCAP's 100 Hz state) keeps its 3-20 ms delays
+
+
+def is_sensor_lag(d_s: float, dt_s: float) -> bool:
+    """Whether a force lag of ``d_s`` on samples ``dt_s`` apart is the sensor's own filter lag (not an effect)."""
+    return 0.0 <= d_s < min(SENSOR_LAG_SAMPLES * dt_s, SENSOR_LAG_MAX_S)
 
 
 def special_effects() -> list[str]:
@@ -439,8 +445,9 @@ class ForceDelay(Effect):
             notes.append("d < 0: the position lags the force (a delayed encoder?), not the force sensor")
         # a lag within SENSOR_LAG_SAMPLES sample periods is what the force sensor's own anti-alias low-pass gives
         # (a 2nd-order Butterworth with its corner at 0.15 of the sample rate or above lags ≤ 1.5 samples:
-        # group delay √2/(2π f_c)); it is part of the sensor, not a delay to add: not recommended
-        own_lag = not fixed and 0.0 <= d_all < SENSOR_LAG_SAMPLES * s.prep.dt_s
+        # group delay √2/(2π f_c)); it is part of the sensor, not a delay to add: not recommended. Capped at
+        # SENSOR_LAG_MAX_S: on a record decimated below the sensor's rate, 2 samples are no longer the filter's
+        own_lag = not fixed and is_sensor_lag(d_all, s.prep.dt_s)
         if own_lag:
             notes.append(f"d = {d_all * 1e3:.2g} ms is within {SENSOR_LAG_SAMPLES} samples: the sensor's own "
                          "low-pass lag, not recommended as an effect")

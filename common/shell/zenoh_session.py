@@ -31,6 +31,7 @@ Imperative shell. Three things live here (the flags that feed :func:`make_config
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections import deque
 from typing import Iterable
@@ -137,7 +138,8 @@ class Inbox:
                  max_bytes: int | None = None):
         self.q: deque = deque()
         # most payload bytes queued at once: a payload that would go beyond is dropped uncopied and counted in
-        # ``over_budget`` (the callback only adds to bytes_in, the drain only to bytes_out: no lock)
+        # ``over_budget`` (callbacks, which may run on several Zenoh threads at once, add to bytes_in and
+        # bytes_dropped under ``_lock``; the drain alone adds to bytes_out)
         self.max_bytes = None if max_bytes is None else int(max_bytes)
         # bytes_dropped: payloads pushed out of a full queue by the callback (given back to the budget, or a long
         # run at maxlen would shrink it for good)
@@ -155,8 +157,13 @@ class Inbox:
         self.dropped = 0
         self.received = 0
         self.clock = clock or time.monotonic
+        self._lock = threading.Lock()
 
     def callback(self, sample) -> None:
+        with self._lock:  # netem's inbox takes five subscribers on two sessions: its counters are read-modify-write
+            self._callback(sample)
+
+    def _callback(self, sample) -> None:
         q = self.q
         if len(q) >= self.maxlen:
             try:

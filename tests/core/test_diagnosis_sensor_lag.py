@@ -38,3 +38,12 @@ def test_without_the_rule_the_lag_passes_for_a_delay(prep, monkeypatch):
     monkeypatch.setattr(E, "SENSOR_LAG_SAMPLES", 0)
     c = _delay(D.diagnose(prep, add=["coulomb", "preload"]))
     assert c.significant and c.parameters["force_delay_s"] < 2 * prep.dt_s
+
+
+def test_the_rule_is_two_samples_and_never_more_than_2_ms():
+    # at 1 kHz: two samples; on a record decimated to 100 Hz (an MCAP's state topic) a 15 ms lag is a real delay,
+    # which two samples (20 ms) would have hidden
+    assert E.is_sensor_lag(1.5e-3, 1e-3) and not E.is_sensor_lag(2.5e-3, 1e-3)
+    assert E.is_sensor_lag(0.5e-3, 0.5e-3) and not E.is_sensor_lag(1.2e-3, 0.5e-3)
+    assert E.is_sensor_lag(1e-3, 1e-2) and not E.is_sensor_lag(15e-3, 1e-2) and not E.is_sensor_lag(3e-3, 1e-2)
+    assert not E.is_sensor_lag(-0.5e-3, 1e-3)  # the position lagging the force is said otherwise

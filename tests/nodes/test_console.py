@@ -210,6 +210,7 @@ def test_console_in_headless_chromium_during_a_demo_adds_an_effect_that_reaches_
     (cport,) = free_ports(1)
     robot = robot_id("con")
     out = tmp_path / "demo"
+    t_demo = time.monotonic()
     demo = subprocess.Popen([sys.executable, "-m", "common.app.cli", "demo", "--delay", "1", "--duration", "60",
                              "--scenario", "coulomb", "--console", str(cport), "--out", str(out), "--quiet",
                              "--no-plots", "--robot", robot], cwd=ROOT, stdout=subprocess.PIPE,
@@ -292,8 +293,11 @@ def test_console_in_headless_chromium_during_a_demo_adds_an_effect_that_reaches_
                 ctx.close()
         # all the page had to show is shown: stop the demo now (`kill -INT`, its documented early stop: the nodes
         # stop cleanly and the report covers what ran) rather than wait out its 60 s, which stay its margin for
-        # the steps above on a loaded machine; a demo run to its end is tested in tests/nodes/test_nodes.py
-        demo.send_signal(signal.SIGINT)
+        # the steps above on a loaded machine; a demo run to its end is tested in tests/nodes/test_nodes.py. Only
+        # while the run surely goes on (its 60 s count from the master's start, after this Popen; 15 s margin): a
+        # Ctrl-C after the run loop ended lands in the demo's stop and report, which it does not catch there
+        if time.monotonic() - t_demo < 45.0:
+            demo.send_signal(signal.SIGINT)
         demo_out, _ = demo.communicate(timeout=120)
         assert demo.returncode == 0, demo_out[-3000:]
     finally:

@@ -13,6 +13,10 @@ import pytest
 
 from tests.helpers import gen_holdout as G
 
+# the benchmark's generators, not the core or the lock-step system: ~10-15 s of records; make test runs them, make
+# test-fast (≤ 90 s, issue 15) leaves them out
+pytestmark = pytest.mark.slow
+
 _base: dict = {}
 
 

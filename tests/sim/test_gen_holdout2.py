@@ -18,6 +18,10 @@ import pytest
 from common import terms as T
 from tests.helpers import gen_holdout2 as G
 
+# the benchmark's generators, not the core or the lock-step system: ~10-15 s of records; make test runs them, make
+# test-fast (≤ 90 s, issue 15) leaves them out
+pytestmark = pytest.mark.slow
+
 _cache: dict = {}
 
 
@@ -230,8 +234,9 @@ def test_a_record_is_quick_to_make():
     # friction and quadratic drag together take the implicit path in every step, and the sizing reruns twice: the
     # slowest kind of record. Measured here for 60 s records: 1.6–2.4 s CPU (seeds 3, 4, 5, 27; one friction effect
     # alone ≤ 1.6 s over 24 seeds, effect-free 0.3 s) on a 2-core shared VM; process_time is this process's CPU, so
-    # the neighbours' load does not count; 4 s leaves a slower CPU its margin.
+    # the neighbours' load does not count, but a hog on a sibling hyperthread of a 2-vCPU VM slows each of our cycles
+    # (~1.5-2x), so 8 s: 3x the slowest measured, a slower CPU and such a neighbour together.
     t0 = time.process_time()
     r = G.generate(("coulomb", "quadratic_damping"), seed=27, duration_s=60)
-    assert time.process_time() - t0 < 4.0
+    assert time.process_time() - t0 < 8.0
     assert r.params["duration_s"] == 60
