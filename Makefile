@@ -21,19 +21,25 @@ demo: $(STAMP)
 sim: $(STAMP)
 	$(BIN)/teleop sim --scenario paper --out runs/sim-paper
 
+# the cores and the lock-step runs (CPU-bound, deterministic, no ports) on two pytest-xdist workers, a file per
+# worker at a time; then the node tests (real processes over Zenoh, real timing) one at a time. Both always run; the
+# status is non-zero if either failed
+SUITE = $(BIN)/python -m pytest -n 2 --dist loadfile tests/core tests/sim; a=$$?; \
+	$(BIN)/python -m pytest tests/nodes; b=$$?; [ $$a = 0 ] && [ $$b = 0 ]
+
 test: $(STAMP) chromium docker-engine
-	$(BIN)/python -m pytest
+	@$(SUITE)
 
 # make test-fast : the cores and the lock-step simulator only (no node processes over Zenoh, nothing marked slow)
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not network and not slow"
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not network and not slow" tests/core tests/sim
 
 # make test-loaded : the whole suite with one CPU-bound hog per core beside it, at normal priority: a test that
 # passes only on an idle machine is a flaky test (CI machines are shared). The hogs stop with the suite.
 test-loaded: $(STAMP) chromium
 	@n=$$(nproc); pids=""; for i in $$(seq $$n); do $(BIN)/python -c 'while 1: pass' & pids="$$pids $$!"; done; \
 	trap 'kill $$pids 2>/dev/null' EXIT INT TERM; echo "test-loaded: $$n CPU hogs beside the suite"; \
-	$(BIN)/python -m pytest
+	$(SUITE)
 
 # tests/nodes/test_console.py drives Debian's chromium package headless (never a downloaded browser): installed here
 # when missing and we are root with apt-get; otherwise, or if that fails, that one test skips and says why

@@ -13,6 +13,11 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 
+# MuJoCo fixes its GL platform when first imported, and any test module may import it first (tests/helpers/gen_mujoco.py
+# at collection): offscreen EGL for all of them, unless the environment chose (`pytest tests/sim` alone aborted in
+# the camera's set-up otherwise)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 # slave and master record every run by default (runs/<role>-<robot>-<time>): nodes that tests start without
 # --record write under a temporary folder, never into the checkout's runs/
 os.environ.setdefault("TELEOP_RUNS_DIR", tempfile.mkdtemp(prefix="teleop-test-runs-"))
