@@ -651,6 +651,13 @@ def test_duplicated_reordered_and_replayed_messages_never_move_the_arm_or_the_mo
                                                  congestion_control=__import__("zenoh").CongestionControl.BLOCK)
         assert wait_until(lambda: _tracking(tap), 30.0)  # the master is connected: it hears what netem sends now
         netem.control("pass s2m")
+        # the replays start now, each 0.3 s after its capture: what was captured while the master connected (1-2 s
+        # of commands) is dropped, not sent at once — such a burst of 16 or more old, consistent commands with none
+        # of the master's between them is a different attack, the sequence takeover (the slave follows it and
+        # counts a `seq_resync`: docs/reliability.md; tests/core/test_step_guard_flood.py), which made this test
+        # depend on how long the connection took
+        with lock:
+            captured.clear()
         t_end = time.monotonic() + 4.0
         while time.monotonic() < t_end:
             with lock:
