@@ -29,6 +29,15 @@ real-time bare loop and had a p99 at most 1.25x its.
 
     .venv/bin/python bench/bench_loops.py [--seconds 20]
     .venv/bin/python bench/bench_loops.py --load 2 --scenario state100 --seconds 30
+    .venv/bin/python bench/bench_loops.py --load 2 --repeat 5 --seconds 20
+
+With ``--repeat R`` each scenario's pair of runs (plain, then
+``--realtime``) is made R times, one line per loop per run (``repeat``),
+then one line per loop with the medians over the R runs (``median_of``) and
+the goal line judged on the medians (``met``), with ``met_in_runs``: in how
+many of the R runs the goal was met run by run. With ``--realtime`` the loops'
+p99 is a few microseconds, where one run's figure moves by several
+microseconds from run to run (the bare loop's too): one run does not decide.
 """
 
 from __future__ import annotations
@@ -117,28 +126,56 @@ def main() -> None:
     ap.add_argument("--load", type=int, default=None, metavar="N",
                     help="N CPU-bound hog processes beside the loops; each scenario then runs without and with "
                          "--realtime (same invocation)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="R",
+                    help="with --load: each scenario's pair of runs R times, then per loop the medians over the "
+                         "repeats and the goal judged on them (a p99 of a few us moves by several us run to run)")
     a = ap.parse_args()
+    if a.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {a.repeat}")
     emit({"bench": "loops", "scenario": "machine", **machine()})
     for name in a.scenario or list(SCENARIOS):
         if a.load is None:
             for d in run_one(name, a.seconds, a.busy):
                 emit(d)
             continue
-        rows = {}
-        for realtime in (False, True):
-            for d in run_one(name, a.seconds, a.busy, realtime=realtime, load=max(0, a.load)):
-                rows[(realtime, d["loop"])] = d
-                emit(d)
-        bare = rows[(True, "bare")]
-        ok = {}
-        for who in ("slave", "master"):
-            n = rows[(True, who)]
-            ok[who] = bool(n["missed_pct"] is not None and bare["missed_pct"] is not None
-                           and n["missed_pct"] <= bare["missed_pct"] + 0.2
-                           and n["p99_ms"] is not None and bare["p99_ms"] and n["p99_ms"] <= 1.25 * bare["p99_ms"])
-        emit({"bench": "loops", "scenario": name, "loop": "goal", "load": a.load,
-              "goal": "realtime nodes: missed_pct <= bare + 0.2 points and p99 <= 1.25x bare",
-              "met": ok, "load1_end": machine()["load1"]})
+        rows: dict = {}
+        for r in range(a.repeat):  # plain and --realtime alternate: each pair sees the same machine
+            for realtime in (False, True):
+                for d in run_one(name, a.seconds, a.busy, realtime=realtime, load=max(0, a.load)):
+                    d["repeat"] = r
+                    rows.setdefault((realtime, d["loop"]), []).append(d)
+                    emit(d)
+        met_runs = {who: sum(goal_met(rows[(True, who)][r], rows[(True, "bare")][r]) for r in range(a.repeat))
+                    for who in ("slave", "master")}
+        if a.repeat > 1:
+            for (realtime, who), ds in rows.items():
+                emit({"bench": "loops", "scenario": name, "loop": who, "load": a.load, "realtime": realtime,
+                      "median_of": len(ds), **{k: median([d.get(k) for d in ds]) for k in MEDIAN_KEYS}})
+        med = {who: {k: median([d.get(k) for d in rows[(True, who)]]) for k in MEDIAN_KEYS}
+               for who in ("slave", "master", "bare")}
+        emit({"bench": "loops", "scenario": name, "loop": "goal", "load": a.load, "repeats": a.repeat,
+              "goal": "realtime nodes: missed_pct <= bare + 0.2 points and p99 <= 1.25x bare"
+                      + (" (medians over the repeats)" if a.repeat > 1 else ""),
+              "met": {who: goal_met(med[who], med["bare"]) for who in ("slave", "master")},
+              "met_in_runs": met_runs, "load1_end": machine()["load1"]})
+
+
+MEDIAN_KEYS = ("p50_ms", "p99_ms", "p999_ms", "max_ms", "missed_pct", "work_max_ms")
+
+
+def median(xs: list) -> float | None:
+    xs = sorted(x for x in xs if x is not None)
+    if not xs:
+        return None
+    n = len(xs)
+    return round(xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2]), 4)
+
+
+def goal_met(node: dict, bare: dict) -> bool:
+    """Issue 15's goal for a --realtime node against the --realtime bare loop of the same run (or medians)."""
+    return bool(node["missed_pct"] is not None and bare["missed_pct"] is not None
+                and node["missed_pct"] <= bare["missed_pct"] + 0.2
+                and node["p99_ms"] is not None and bare["p99_ms"] and node["p99_ms"] <= 1.25 * bare["p99_ms"])
 
 
 if __name__ == "__main__":
