@@ -57,20 +57,23 @@ chromium:
 image: $(STAMP)
 	$(BIN)/python docker/build_image.py
 
-# tests/nodes/test_compose.py runs the three containers with Debian's Docker engine and docker-compose (it starts dockerd
-# itself when none runs, and stops it) and makes the offline base with mmdebstrap (1.4x faster than debootstrap here;
-# build_image.py falls back to debootstrap without it): installed here when missing and we are root with apt-get;
-# otherwise, or if that fails, those tests skip and say why
+# tests/nodes/test_compose.py runs the three containers with Debian's Docker engine (it starts dockerd itself when none
+# runs, and stops it), the plain run on compose v2 (the test extra's compose-go, in the venv) and the mTLS run on
+# Debian's docker-compose 1.29 (compose v1; on PATH, not the venv's compose-go script of that name: told apart by its
+# version), and makes the offline base with mmdebstrap (1.4x faster than debootstrap here; build_image.py falls back
+# to debootstrap without it): installed here when missing and we are root with apt-get; otherwise, or if that fails,
+# those tests skip and say why (without docker-compose 1.29 both runs are on compose v2)
 docker-engine:
 	@pk=""; command -v dockerd >/dev/null 2>&1 || pk="$$pk docker.io"; \
-	  { command -v docker-compose >/dev/null 2>&1 || docker compose version >/dev/null 2>&1; } || pk="$$pk docker-compose"; \
+	  v1=""; for c in $$(which -a docker-compose 2>/dev/null); do \
+	    $$c version --short 2>/dev/null | grep -q '^1\.' && v1=$$c; done; [ -n "$$v1" ] || pk="$$pk docker-compose"; \
 	  command -v mmdebstrap >/dev/null 2>&1 || pk="$$pk mmdebstrap"; \
 	  if [ -n "$$pk" ]; then \
 	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	      echo "installing$$pk (apt-get) for the container tests"; \
 	      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$pk >/dev/null; } \
-	        || echo "could not install$$pk: the container tests will skip"; \
-	    else echo "$$pk not installed: the container tests will skip"; fi; fi
+	        || echo "could not install$$pk: the container tests that need it will skip"; \
+	    else echo "$$pk not installed: the container tests that need it will skip"; fi; fi
 
 bench: $(STAMP)
 	for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

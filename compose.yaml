@@ -24,8 +24,8 @@
 # SIGINT and stop cleanly.
 # Written for the Compose Specification (compose v2) and Debian's docker-compose
 # 1.29 (hence no top-level name: the project is named after the folder, or -p
-# NAME); the tests run it with 1.29 only (compose v2 is not installable on the
-# machines this was built on).
+# NAME); tests/nodes/test_compose.py checks both files with each and runs this
+# one on compose v2 (2.40.3, the test extra's compose-go), compose.mtls.yaml on 1.29.
 # compose.mtls.yaml: the same over mutual TLS with access control.
 
 services:

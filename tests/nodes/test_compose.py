@@ -5,7 +5,11 @@ installed, else with the small block-YAML reader below, which understands
 exactly the subset the files use and fails loudly on anything else), their
 three services run the image's ``teleop`` entry point with flags the CLI
 accepts, and their endpoints chain slave <- netem <- master, so the master
-reaches the slave only through netem.
+reaches the slave only through netem. Each compose found here accepts both
+files and resolves their commands as this file reads them (``compose config``,
+about 1 s): compose v2 (a ``docker compose`` plugin, or the static binary of
+the test extra's compose-go package, found by import) and v1 (Debian's
+docker-compose 1.29 on PATH, which ``make test`` installs when root).
 
 With a Docker engine (``dockerd`` is started here when it is installed, we
 are root and none runs, and stopped afterwards; ``make test`` installs
@@ -13,8 +17,9 @@ Debian's docker.io, docker-compose and mmdebstrap when root): the image is
 built once per session as ``make image`` builds it (docker/build_image.py:
 wheelhouse and the project's wheel from this venv and its sources, the offline
 Debian base when python:3.11-slim cannot be pulled), the
-three containers run a short scenario with ``compose up``, plain and over
-mutual TLS with access control, and the report of each
+three containers run a short scenario with ``compose up``, plain on compose v2
+and over mutual TLS with access control on v1 (each on the other when only one
+is here; ``TELEOP_TEST_COMPOSE=v1`` or ``v2`` runs both on that one), and the report of each
 (``teleop demo --report-only``) agrees with ``teleop demo`` on the same
 scenario. Time: 2-4 min with the base image made (2 compose runs of 25 s
 and the `teleop demo` run they are compared with, which the demo's own test
@@ -25,6 +30,7 @@ in test_nodes.py shares; start-up and reports; a run whose loops missed
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -232,8 +238,6 @@ def test_dockerfile_takes_the_base_as_an_argument_and_installs_from_a_wheelhouse
 
 
 def _build_image_module():
-    import importlib.util
-
     spec = importlib.util.spec_from_file_location("build_image", ROOT / "docker" / "build_image.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -298,6 +302,76 @@ FORCE_RMS_TOLERANCE_REL = 0.5
 # CPU weight 1024 against each host thread), the run is repeated once, and the second must do.
 OVERLOADED_MISSED_PCT = 20.0
 
+# The composes: v2 (Go) as a `docker compose` plugin or as the static binary that the test extra's compose-go package
+# ships beside its __init__.py, found by import: the package's entry script on PATH (.venv/bin/docker-compose) drops
+# the binary's exit status, so it is never run; v1 (Debian's docker-compose 1.29) on PATH, told apart from that entry
+# script by its version. Each kind: the first that answers `version --short` with its major version.
+COMPOSE_KINDS = {"v2": "compose v2 (a docker compose plugin or the test extra's compose-go)",
+                 "v1": "compose v1 (Debian's docker-compose 1.29)"}
+
+
+def _compose_version(cmd: list[str]) -> str | None:
+    try:
+        r = subprocess.run([*cmd, "version", "--short"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired):  # e.g. compose-go's binary on another architecture
+        return None
+    v = r.stdout.strip().removeprefix("v")
+    return v if r.returncode == 0 and re.fullmatch(r"\d+\.\d+\.\d+\S*", v) else None
+
+
+def find_composes() -> dict[str, tuple[list[str], str]]:
+    """{"v2": (command, version), "v1": (command, version)} for the kinds found here."""
+    v2 = [["docker", "compose"]] if shutil.which("docker") else []
+    spec = importlib.util.find_spec("compose")  # compose-go; Debian's compose 1.29 package has no binary beside it
+    if spec is not None and spec.origin:
+        v2.append([str(Path(spec.origin).parent / "docker-compose")])
+    v1 = [[str(Path(d) / "docker-compose")] for d in dict.fromkeys(os.environ.get("PATH", "").split(os.pathsep))
+          if d and os.access(Path(d) / "docker-compose", os.X_OK)]
+    found = {}
+    for kind, candidates in (("v2", v2), ("v1", v1)):
+        for cmd in candidates:
+            v = _compose_version(cmd)
+            if v is not None and (v.split(".")[0] == "1") == (kind == "v1"):
+                found[kind] = (cmd, v)
+                break
+    only = os.environ.get("TELEOP_TEST_COMPOSE")  # v1 or v2: both runs on that one
+    return {k: c for k, c in found.items() if only in (None, "", k)}
+
+
+@pytest.fixture(scope="module")
+def composes():
+    return find_composes()
+
+
+def _compose_env(out: Path, extra_env: dict | None = None) -> dict:
+    """The environment of a compose run: the short scenario, the recording in ``out``."""
+    return dict(os.environ, TELEOP_DELAY=f"{RUN_DELAY_S:g}", TELEOP_DURATION=f"{RUN_DURATION_S:g}", TELEOP_FRAMES="0",
+                TELEOP_VISION_WAIT="0", TELEOP_OUT=str(out), TELEOP_IMAGE=IMAGE, **(extra_env or {}))
+
+
+@pytest.mark.parametrize("kind", list(COMPOSE_KINDS))
+@pytest.mark.parametrize("name", COMPOSE_FILES)
+def test_each_compose_here_accepts_the_file_and_resolves_the_commands_the_cli_tests_check(name, kind, composes,
+                                                                                          tmp_path):
+    if kind not in composes:
+        only = os.environ.get("TELEOP_TEST_COMPOSE")
+        pytest.skip(f"{COMPOSE_KINDS[kind]} not found" + (f" (TELEOP_TEST_COMPOSE={only})" if only else ""))
+    cmd, _ = composes[kind]
+    env = _compose_env(tmp_path / "out", {"TELEOP_CERTS": str(tmp_path / "certs")} if "mtls" in name else None)
+    r = subprocess.run([*cmd, "-f", str(ROOT / name), "config", *(["--format", "json"] if kind == "v2" else [])],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-3000:]
+    resolved = json.loads(r.stdout) if kind == "v2" else read_block_yaml(r.stdout)  # v1 writes block YAML only
+    want = load_compose(name, env)["services"]
+    assert {s: svc["command"] for s, svc in resolved["services"].items()} == \
+        {s: svc["command"] for s, svc in want.items()}
+    assert {svc["image"] for svc in resolved["services"].values()} == {IMAGE}
+    # its exit status is its own: a file with a key no compose knows is refused
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("services:\n  slave:\n    image: x\n    no_such_key: 1\n")
+    r = subprocess.run([*cmd, "-f", str(bad), "config", "-q"], cwd=ROOT, env=env, capture_output=True, timeout=60)
+    assert r.returncode != 0
+
 
 def _docker_answers() -> bool:
     return shutil.which("docker") is not None and \
@@ -305,8 +379,10 @@ def _docker_answers() -> bool:
 
 
 @pytest.fixture(scope="module")
-def engine(tmp_path_factory):
-    """A running Docker engine and the compose command; dockerd started here (and stopped) when need be."""
+def engine(composes, tmp_path_factory):
+    """A running Docker engine and the composes found here; dockerd started here (and stopped) when need be."""
+    if not composes:
+        pytest.skip("no compose here (the test extra's compose-go, a docker compose plugin or docker-compose)")
     started = None
     if not _docker_answers():
         why = None
@@ -330,16 +406,8 @@ def engine(tmp_path_factory):
                 started = None
         if why is not None:
             pytest.skip(f"no Docker engine can run here: {why}")
-    if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
-        compose = ["docker", "compose"]
-    elif shutil.which("docker-compose"):
-        compose = ["docker-compose"]
-    else:
-        compose = None
     try:
-        if compose is None:
-            pytest.skip("no Docker engine can run here: no compose (docker compose or docker-compose)")
-        yield compose
+        yield composes
     finally:
         if started is not None:
             started.send_signal(signal.SIGTERM)  # stops its containers and its containerd
@@ -390,13 +458,20 @@ def demo_reference(engine, request, tmp_path_factory):
     return demo, sim
 
 
-def _compose_run(engine, compose_file: str, out: Path, extra_env: dict | None = None) -> tuple[dict, str]:
+def _compose_for(engine: dict, prefer: str) -> tuple[str, list[str], str]:
+    """The compose of kind ``prefer`` when found, else the other: (kind, command, version)."""
+    kind = prefer if prefer in engine else next(iter(engine))
+    return (kind, *engine[kind])
+
+
+def _compose_run(compose: tuple[str, list[str], str], compose_file: str, out: Path,
+                 extra_env: dict | None = None) -> tuple[dict, str]:
     """compose up (the master ends after RUN_DURATION_S, the others are stopped), then the report."""
     out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, TELEOP_DELAY=f"{RUN_DELAY_S:g}", TELEOP_DURATION=f"{RUN_DURATION_S:g}", TELEOP_FRAMES="0",
-               TELEOP_VISION_WAIT="0", TELEOP_OUT=str(out), TELEOP_IMAGE=IMAGE, **(extra_env or {}))
+    env = _compose_env(out, extra_env)
+    kind, cmd, version = compose
     project = f"teleoptest{os.getpid()}{out.name.replace('-', '').replace('_', '').lower()}"
-    base = [*engine, "-p", project, "-f", str(ROOT / compose_file)]
+    base = [*cmd, "-p", project, "-f", str(ROOT / compose_file)]
     t0 = time.monotonic()
     try:
         up = subprocess.run([*base, "up", "--no-build", "--abort-on-container-exit", "--exit-code-from", "master"],
@@ -407,7 +482,7 @@ def _compose_run(engine, compose_file: str, out: Path, extra_env: dict | None = 
                        timeout=120)
     log = up.stdout + up.stderr
     assert up.returncode == 0, log[-4000:]
-    print(f"\n{compose_file}: compose up {time.monotonic() - t0:.1f} s")
+    print(f"\n{compose_file}: compose {kind} ({version}) up {time.monotonic() - t0:.1f} s")
     r = subprocess.run([sys.executable, "-m", "common.app.cli", "demo", "--report-only", "--out", str(out), "--no-plots"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -430,7 +505,8 @@ def _check_against_demo(m: dict, demo_reference) -> None:
 @pytest.mark.network
 def test_compose_runs_slave_netem_and_master_in_three_containers_and_the_report_agrees_with_teleop_demo(
         engine, image, demo_reference, tmp_path):
-    m = _sample(lambda: _compose_run(engine, "compose.yaml", tmp_path / f"plain{time.monotonic_ns()}")[0],
+    compose = _compose_for(engine, "v2")
+    m = _sample(lambda: _compose_run(compose, "compose.yaml", tmp_path / f"plain{time.monotonic_ns()}")[0],
                 "compose.yaml")
     _check_against_demo(m, demo_reference)
 
@@ -444,9 +520,10 @@ def test_compose_over_mutual_tls_with_access_control_agrees_with_teleop_demo(eng
                        text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
     logs = []
+    compose = _compose_for(engine, "v1")
 
     def run():
-        m, log = _compose_run(engine, "compose.mtls.yaml", tmp_path / f"mtls{time.monotonic_ns()}",
+        m, log = _compose_run(compose, "compose.mtls.yaml", tmp_path / f"mtls{time.monotonic_ns()}",
                               {"TELEOP_CERTS": str(certs)})
         logs.append(log)
         return m
