@@ -36,7 +36,7 @@ test-fast: $(STAMP)
 
 # make test-loaded : the whole suite with one CPU-bound hog per core beside it, at normal priority: a test that
 # passes only on an idle machine is a flaky test (CI machines are shared). The hogs stop with the suite.
-test-loaded: $(STAMP) chromium
+test-loaded: $(STAMP) chromium docker-engine
 	@n=$$(nproc); pids=""; for i in $$(seq $$n); do $(BIN)/python -c 'while 1: pass' & pids="$$pids $$!"; done; \
 	trap 'kill $$pids 2>/dev/null' EXIT INT TERM; echo "test-loaded: $$n CPU hogs beside the suite"; \
 	$(SUITE)
