@@ -16,7 +16,7 @@ import numpy as np
 from common import terms as T
 
 from .effects import EFFECTS, effect_for_name, effect_for_spec
-from .engine import BatchSSE, Engine, as_episode_array, grid_search, rms_of
+from .engine import BatchSSE, Engine, as_episode_array, grid_search, rms_of, soft_contact
 from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
 
 __all__ = ["Search"]
@@ -120,7 +120,49 @@ class Search:
             for eff in EFFECTS:
                 if eff in own:
                     eff.follow_up(self, st, model_terms, own[eff], out)
+            out = [self.reshaped(st, current, c) if c.kind == "term" else c for c in out]
         return out
+
+    # what each fitted shape parameter of the model trades with: hunt_crossley's n with the depth laws,
+    # a friction's smoothing and decay speeds with the speed laws
+    SHAPE_TRADES = {"hunt_crossley": "x", "coulomb": "v", "stribeck": "v"}
+
+    def reshaped(self, st: ModelState, current: Fit, c: Candidate) -> Candidate:
+        """A linear candidate judged with the model's fitted shape parameters searched again.
+
+        A shape parameter fitted before the candidate was in the model has
+        absorbed what it could of it: hunt_crossley's n bends the contact law
+        towards a missing cubic spring (n 1.67 where it is 1.46 with the cubic
+        term), a friction's smoothing speed towards a missing quadratic damping.
+        With that shape frozen, the candidate is judged against a model that
+        already stands in for it and looks useless; the model it would give,
+        refitted (every free shape searched again, as :meth:`fit` does for the
+        current model), is what the set selection would keep. So a candidate
+        whose columns vary with what a free shape parameter trades with (depth
+        for n, speed for v_s) is also evaluated refitted, and the refitted
+        candidate is kept where its held-out error is lower (the current
+        model's residual comes from :meth:`fit` too: both searched alike).
+        """
+        dep = effect_for_name(c.effect).dependence(self, c)
+        names = set(T.parse_spec(x).name for x in st.specs)
+        if not any(k in st.free and k in names and v in dep for k, v in self.SHAPE_TRADES.items()):
+            return c
+        f = self.fit(c.state)
+        if not f.rms_error_N < c.rms_error_N:
+            return c
+        refit = [T.parse_spec(x) for x in f.state.specs]
+        hc = [t for t in refit if t.name == "hunt_crossley"]
+        if hc and soft_contact(t.name for t in refit) and hc[0].args["n"] <= HC_N_RANGE[0] + 0.05:
+            # n driven to 1 with no linear spring: a linear spring with each contact's position refitted (geometry,
+            # not a soft contact: hunt_crossley's own candidate is implausible there too), not a better shape
+            return c
+        model = T.Model(f.state.specs)
+        term = T.parse_spec(c.spec)
+        moved = [x for x in f.state.specs if x not in c.state.specs]
+        notes = list(c.notes) + ([f"the model's shape parameters searched again with {c.effect} in: "
+                                  + ", ".join(moved)] if moved else [])
+        return self.finish(current, c.effect, c.spec, c.kind, c.variant, c.replaces, f.residual, f.theta,
+                           f.predicted, model, f.state, {}, {}, term.params, term.n_params, notes)
 
     def contact_search(self, terms, st):
         """One rest position X for all episodes (x_e = x − X), per fold and for all data."""
@@ -199,6 +241,8 @@ class Search:
         A = self.eng.columns(terms, xe, xd, xdd)
         return self.eng.solve(A.T @ A, A.T @ y)
 
+    HC_ROUNDS = 4   # most alternations of hunt_crossley's n and the contact points (see hc_search)
+
     def episode_shifts(self, terms, st, n_rounds=3):
         """Contact point of each episode refined against the whole loading curve (soft contacts).
 
@@ -253,7 +297,10 @@ class Search:
         Grid over n in [1, 3] (0.1, then a fine grid and parabolic refinement)
         on the training folds of the decimated contact samples. For a soft
         contact model (no linear spring left) each episode's contact point is
-        then refined at the best n and n searched again around it.
+        then refined at the best n and n searched again around it, in turn
+        until n moves less than 0.02 (at most ``HC_ROUNDS`` rounds): one round
+        left n where the contact points of the first n put it (n 1.78 on a
+        record made with n 1.94, 3.8× the error of the true n).
         """
         e = self.eng
         sub = e.sub
@@ -276,12 +323,19 @@ class Search:
         pts = search(st, grid)
         st_v = st
         if refine_shifts and len(self.prep.episodes) and not self.prep.contact_position_given:
-            shifts = self.episode_shifts(kept + [self.hc(pts[-1][0])], st)
-            st_v = ModelState(st.specs, shifts, st.force_delay_s, st.free, None)
-            if fixed_n is None:
+            # n and the contact points trade with each other (a later contact point is a softer start, a larger
+            # n): alternated until n settles, each round's contact points refined from the force steps at the last
+            # round's n (from the last round's points instead, the seed-2 benchmark lost two singles and an
+            # outside-library record)
+            for _round in range(self.HC_ROUNDS):
                 n0 = pts[-1][0]
-                pts = search(st_v, np.round(np.arange(max(HC_N_RANGE[0], n0 - 0.3),
-                                                      min(HC_N_RANGE[1], n0 + 0.3) + 1e-9, 0.05), 4))
+                shifts = self.episode_shifts(kept + [self.hc(n0)], st)
+                st_v = ModelState(st.specs, shifts, st.force_delay_s, st.free, None)
+                if fixed_n is None:
+                    pts = search(st_v, np.round(np.arange(max(HC_N_RANGE[0], n0 - 0.3),
+                                                          min(HC_N_RANGE[1], n0 + 0.3) + 1e-9, 0.05), 4))
+                if fixed_n is not None or abs(pts[-1][0] - n0) < 0.02:
+                    break
         return pts, st_v
 
     def cv_per_fold(self, terms_of_fold, st, delays=None, shifts=None):
