@@ -33,9 +33,13 @@ real-time bare loop and had a p99 at most 1.25x its.
 
 With ``--repeat R`` each scenario's pair of runs (plain, then
 ``--realtime``) is made R times, one line per loop per run (``repeat``),
-then one line per loop with the medians over the R runs (``median_of``) and
-the goal line judged on the medians (``met``), with ``met_in_runs``: in how
-many of the R runs the goal was met run by run. With ``--realtime`` the loops'
+then one line per loop with the medians over the R runs (``median_of``; a
+figure missing in any run makes its median null), and the goal line judged on
+the medians of each run's own node-against-bare figures (``p99_vs_bare``,
+``missed_pct_minus_bare``: paired run by run, ``met``), with ``met_in_runs``
+(in how many runs the goal was met run by run) and
+``p99_within_a_bin_in_runs`` (the p99 is the upper edge of a 1 µs histogram
+bin: against a bare p99 of 1 µs, 1.25x leaves no room for one bin more). With ``--realtime`` the loops'
 p99 is a few microseconds, where one run's figure moves by several
 microseconds from run to run (the bare loop's too): one run does not decide.
 """
@@ -132,6 +136,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {a.repeat}")
+    if a.repeat > 1 and a.load is None:
+        ap.error("--repeat needs --load (it repeats the pair of runs without and with --realtime)")
     emit({"bench": "loops", "scenario": "machine", **machine()})
     for name in a.scenario or list(SCENARIOS):
         if a.load is None:
@@ -149,33 +155,55 @@ def main() -> None:
                     for who in ("slave", "master")}
         if a.repeat > 1:
             for (realtime, who), ds in rows.items():
+                keys = MEDIAN_KEYS + (PAIRED_KEYS if who in ("slave", "master") else ())
                 emit({"bench": "loops", "scenario": name, "loop": who, "load": a.load, "realtime": realtime,
-                      "median_of": len(ds), **{k: median([d.get(k) for d in ds]) for k in MEDIAN_KEYS}})
-        med = {who: {k: median([d.get(k) for d in rows[(True, who)]]) for k in MEDIAN_KEYS}
-               for who in ("slave", "master", "bare")}
+                      "median_of": len(ds), **{k: median([d.get(k) for d in ds]) for k in keys}})
+        # the goal on the medians of each run's own comparison with its bare loop (paired, run by run)
+        paired = {who: {k: median([d.get(k) for d in rows[(True, who)]]) for k in PAIRED_KEYS}
+                  for who in ("slave", "master")}
         emit({"bench": "loops", "scenario": name, "loop": "goal", "load": a.load, "repeats": a.repeat,
               "goal": "realtime nodes: missed_pct <= bare + 0.2 points and p99 <= 1.25x bare"
-                      + (" (medians over the repeats)" if a.repeat > 1 else ""),
-              "met": {who: goal_met(med[who], med["bare"]) for who in ("slave", "master")},
-              "met_in_runs": met_runs, "load1_end": machine()["load1"]})
+                      + (" (medians over the repeats of each run's node - bare and node / bare)" if a.repeat > 1
+                         else ""),
+              "met": {who: paired_met(paired[who]) for who in ("slave", "master")},
+              "met_in_runs": met_runs,
+              # p99 is the upper edge of a 1 us bin (common.shell.runtime.LatenessStats): a bare p99 of 1 us leaves
+              # 1.25x no room for one bin more; within one bin of the bare loop's p99 (or 1.25x it), run by run
+              "p99_within_a_bin_in_runs": {who: sum(within_a_bin(rows[(True, who)][r], rows[(True, "bare")][r])
+                                                    for r in range(a.repeat)) for who in ("slave", "master")},
+              "load1_end": machine()["load1"]})
 
 
 MEDIAN_KEYS = ("p50_ms", "p99_ms", "p999_ms", "max_ms", "missed_pct", "work_max_ms")
+PAIRED_KEYS = ("p99_vs_bare", "missed_pct_minus_bare")  # each run's node against its own bare loop
+BIN_MS = 0.001  # the lateness histogram's bin
 
 
 def median(xs: list) -> float | None:
-    xs = sorted(x for x in xs if x is not None)
-    if not xs:
+    """The median, or None when any run lacks the value (a run without ticks does not drop out)."""
+    if not xs or any(x is None for x in xs):
         return None
+    xs = sorted(xs)
     n = len(xs)
     return round(xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2]), 4)
 
 
 def goal_met(node: dict, bare: dict) -> bool:
-    """Issue 15's goal for a --realtime node against the --realtime bare loop of the same run (or medians)."""
+    """Issue 15's goal for a --realtime node against the --realtime bare loop of the same run."""
     return bool(node["missed_pct"] is not None and bare["missed_pct"] is not None
                 and node["missed_pct"] <= bare["missed_pct"] + 0.2
                 and node["p99_ms"] is not None and bare["p99_ms"] and node["p99_ms"] <= 1.25 * bare["p99_ms"])
+
+
+def paired_met(p: dict) -> bool:
+    """The goal on the medians of the runs' paired figures (None, i.e. a run without them: not met)."""
+    return bool(p["missed_pct_minus_bare"] is not None and p["missed_pct_minus_bare"] <= 0.2
+                and p["p99_vs_bare"] is not None and p["p99_vs_bare"] <= 1.25)
+
+
+def within_a_bin(node: dict, bare: dict) -> bool:
+    return bool(node["p99_ms"] is not None and bare["p99_ms"]
+                and node["p99_ms"] <= max(1.25 * bare["p99_ms"], bare["p99_ms"] + BIN_MS + 1e-9))
 
 
 if __name__ == "__main__":

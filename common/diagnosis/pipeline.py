@@ -89,6 +89,8 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
         prog(f"adding {eff}", None)
         c = dg.candidates(fit.state, fit, [], only=eff)[0]
         new_fit = dg.fit(c.state)
+        if c.kind == "term":  # the candidate as the sweep judged it: the shapes searched again (Search.reshaped)
+            c = dg.reshaped(fit.state, fit, c, refit=new_fit)
         steps.append(AddStep(effect=eff, candidate=c, before=fit, after=new_fit))
         fit = new_fit
     cands = dg.candidates(fit.state, fit, lib)

@@ -127,12 +127,12 @@ class Search:
     # a friction's smoothing and decay speeds with the speed laws
     SHAPE_TRADES = {"hunt_crossley": "x", "coulomb": "v", "stribeck": "v"}
 
-    def reshaped(self, st: ModelState, current: Fit, c: Candidate) -> Candidate:
+    def reshaped(self, st: ModelState, current: Fit, c: Candidate, refit: Fit | None = None) -> Candidate:
         """A linear candidate judged with the model's fitted shape parameters searched again.
 
         A shape parameter fitted before the candidate was in the model has
         absorbed what it could of it: hunt_crossley's n bends the contact law
-        towards a missing cubic spring (n 1.67 where it is 1.46 with the cubic
+        towards a missing cubic spring (n 1.67 alone, 1.47 with the cubic
         term), a friction's smoothing speed towards a missing quadratic damping.
         With that shape frozen, the candidate is judged against a model that
         already stands in for it and looks useless; the model it would give,
@@ -142,12 +142,14 @@ class Search:
         for n, speed for v_s) is also evaluated refitted, and the refitted
         candidate is kept where its held-out error is lower (the current
         model's residual comes from :meth:`fit` too: both searched alike).
+        ``refit``: ``self.fit(c.state)`` when the caller has it already (``--add``).
+        The two-step look-ahead (``with_contact``) stays with the candidate.
         """
         dep = effect_for_name(c.effect).dependence(self, c)
         names = set(T.parse_spec(x).name for x in st.specs)
         if not any(k in st.free and k in names and v in dep for k, v in self.SHAPE_TRADES.items()):
             return c
-        f = self.fit(c.state)
+        f = self.fit(c.state) if refit is None else refit
         if not f.rms_error_N < c.rms_error_N:
             return c
         refit = [T.parse_spec(x) for x in f.state.specs]
@@ -161,8 +163,10 @@ class Search:
         moved = [x for x in f.state.specs if x not in c.state.specs]
         notes = list(c.notes) + ([f"the model's shape parameters searched again with {c.effect} in: "
                                   + ", ".join(moved)] if moved else [])
-        return self.finish(current, c.effect, c.spec, c.kind, c.variant, c.replaces, f.residual, f.theta,
-                           f.predicted, model, f.state, {}, {}, term.params, term.n_params, notes)
+        new = self.finish(current, c.effect, c.spec, c.kind, c.variant, c.replaces, f.residual, f.theta,
+                          f.predicted, model, f.state, {}, {}, term.params, term.n_params, notes)
+        new.with_contact = c.with_contact
+        return new
 
     def contact_search(self, terms, st):
         """One rest position X for all episodes (x_e = x − X), per fold and for all data."""

@@ -62,3 +62,24 @@ def test_a_cubic_spring_under_a_hunt_crossley_contact_is_found_with_n_searched_a
     par = {"hunt_crossley": {"n": 2.0, "k": 1.0e5, "lam": 2.0e4}, "cubic_stiffness": {"k3": 3.0e6}}
     r = csvgen.generate(["hunt_crossley", "cubic_stiffness"], seed=seed, duration_s=30.0, params=par)
     assert sorted(_chain(D.prepare(r.t, r.x, r.f))) == ["cubic_stiffness", "hunt_crossley"]
+
+
+def test_add_reports_the_refitted_candidate_the_sweep_judged_and_the_look_ahead_stays_with_it():
+    # review finding: `--add cubic_stiffness` on a hunt_crossley model printed k3 fitted with n frozen while its
+    # `after` model had n searched again; and a refitted candidate lost its two-step look-ahead (with_contact)
+    from common.diagnosis.search import Search
+
+    par = {"hunt_crossley": {"n": 2.0, "k": 1.0e5, "lam": 2.0e4}, "cubic_stiffness": {"k3": 3.0e6}}
+    r = csvgen.generate(["hunt_crossley", "cubic_stiffness"], seed=3, duration_s=30.0, params=par)
+    prep = D.prepare(r.t, r.x, r.f)
+    dg = D.diagnose(prep, add=["hunt_crossley", "cubic_stiffness"])
+    step = dg.steps[-1]
+    assert "searched again" in " ".join(step.candidate.notes)  # the refit moved the shapes on this record
+    assert step.candidate.state.specs == step.after.state.specs
+    assert step.candidate.rms_error_N == pytest.approx(step.after.rms_error_N)
+    s = Search(prep, 5, None)
+    base = dg.steps[0].after
+    c = s.candidates(base.state, base, [], only="cubic_stiffness")[0]
+    c.with_contact = {"rms_error_N": 0.0, "contact_position_m": 0.0, "plausible": True}
+    again = s.reshaped(base.state, base, c)
+    assert again is not c and again.with_contact is c.with_contact

@@ -335,6 +335,8 @@ def find_composes() -> dict[str, tuple[list[str], str]]:
                 found[kind] = (cmd, v)
                 break
     only = os.environ.get("TELEOP_TEST_COMPOSE")  # v1 or v2: both runs on that one
+    if only not in (None, "", "v1", "v2"):
+        raise ValueError(f"TELEOP_TEST_COMPOSE={only!r}: v1 or v2 (or unset)")
     return {k: c for k, c in found.items() if only in (None, "", k)}
 
 
@@ -369,8 +371,9 @@ def test_each_compose_here_accepts_the_file_and_resolves_the_commands_the_cli_te
     # its exit status is its own: a file with a key no compose knows is refused
     bad = tmp_path / "bad.yaml"
     bad.write_text("services:\n  slave:\n    image: x\n    no_such_key: 1\n")
-    r = subprocess.run([*cmd, "-f", str(bad), "config", "-q"], cwd=ROOT, env=env, capture_output=True, timeout=60)
-    assert r.returncode != 0
+    r = subprocess.run([*cmd, "-f", str(bad), "config", "-q"], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode != 0 and "no_such_key" in r.stdout + r.stderr, r.stdout + r.stderr  # refused for that key
 
 
 def _docker_answers() -> bool:
