@@ -328,18 +328,6 @@ def final_parameters(dg) -> dict:
     return out
 
 
-def run_chain(prep, max_steps):
-    add = []
-    dg = None
-    for _ in range(max_steps + 1):
-        dg = D.diagnose(prep, add=add)
-        rec = dg.recommendation
-        if not rec or rec in add or len(add) >= max_steps:
-            break
-        add.append(rec)
-    return add, dg
-
-
 def _where_text(dg) -> str:
     parts = list(dg.findings) + [dg.recommendation_text or ""] + list(dg.prepared.notes)
     return " | ".join(p for p in parts if "within the noise" not in p).lower()
@@ -493,7 +481,7 @@ def one_record(job):
         prep = D.prepare(t, x, f)
         t_prep = time.process_time() - t0
         t0 = time.process_time()
-        add, dg = run_chain(prep, max_steps)
+        add, dg = D.follow_recommendations(prep, max_steps)
         t_chain = time.process_time() - t0
     except Exception as e:  # a record the diagnosis refuses or a generator error: reported, counted as wrong
         res["error"] = f"{type(e).__name__}: {e}".splitlines()[0][:300]

@@ -177,6 +177,7 @@ def main() -> None:
 MEDIAN_KEYS = ("p50_ms", "p99_ms", "p999_ms", "max_ms", "missed_pct", "work_max_ms")
 PAIRED_KEYS = ("p99_vs_bare", "missed_pct_minus_bare")  # each run's node against its own bare loop
 BIN_MS = 0.001  # the lateness histogram's bin
+GOAL_MISSED_POINTS, GOAL_P99_RATIO = 0.2, 1.25  # issue 15: node missed <= bare + 0.2 points, p99 <= 1.25x bare
 
 
 def median(xs: list) -> float | None:
@@ -191,19 +192,19 @@ def median(xs: list) -> float | None:
 def goal_met(node: dict, bare: dict) -> bool:
     """Issue 15's goal for a --realtime node against the --realtime bare loop of the same run."""
     return bool(node["missed_pct"] is not None and bare["missed_pct"] is not None
-                and node["missed_pct"] <= bare["missed_pct"] + 0.2
-                and node["p99_ms"] is not None and bare["p99_ms"] and node["p99_ms"] <= 1.25 * bare["p99_ms"])
+                and node["missed_pct"] <= bare["missed_pct"] + GOAL_MISSED_POINTS
+                and node["p99_ms"] is not None and bare["p99_ms"] and node["p99_ms"] <= GOAL_P99_RATIO * bare["p99_ms"])
 
 
 def paired_met(p: dict) -> bool:
     """The goal on the medians of the runs' paired figures (None, i.e. a run without them: not met)."""
-    return bool(p["missed_pct_minus_bare"] is not None and p["missed_pct_minus_bare"] <= 0.2
-                and p["p99_vs_bare"] is not None and p["p99_vs_bare"] <= 1.25)
+    return bool(p["missed_pct_minus_bare"] is not None and p["missed_pct_minus_bare"] <= GOAL_MISSED_POINTS
+                and p["p99_vs_bare"] is not None and p["p99_vs_bare"] <= GOAL_P99_RATIO)
 
 
 def within_a_bin(node: dict, bare: dict) -> bool:
     return bool(node["p99_ms"] is not None and bare["p99_ms"]
-                and node["p99_ms"] <= max(1.25 * bare["p99_ms"], bare["p99_ms"] + BIN_MS + 1e-9))
+                and node["p99_ms"] <= max(GOAL_P99_RATIO * bare["p99_ms"], bare["p99_ms"] + BIN_MS + 1e-9))
 
 
 if __name__ == "__main__":

@@ -114,7 +114,7 @@ from common import terms as T  # noqa: F401  (callers use D.T)
 from .derivatives import estimate_derivatives, savgol
 from .effects import parse_delay, special_effects, split_specs, state_from_specs
 from .episodes import label_phases, prepare
-from .pipeline import default_library, diagnose, fit_base_lstsq
+from .pipeline import default_library, diagnose, fit_base_lstsq, follow_recommendations
 from .records import (PHASE_LABELS, PHASES, AddStep, Candidate, Diagnosis, Episode, Fit, Indistinguishable,
                       ModelState, Prepared)
 from .verdict import advice
@@ -137,6 +137,7 @@ __all__ = [
     "diagnose",
     "default_library",
     "fit_base_lstsq",
+    "follow_recommendations",
     "special_effects",
     "split_specs",
     "parse_delay",

@@ -15,7 +15,7 @@ from .records import AddStep, Diagnosis, ModelState, Prepared
 from .search import Search
 from .where import where_findings
 
-__all__ = ["default_library", "diagnose", "fit_base_lstsq"]
+__all__ = ["default_library", "diagnose", "fit_base_lstsq", "follow_recommendations"]
 
 
 def default_library() -> list[str]:
@@ -393,6 +393,19 @@ def _swap_simpler(dg: Search, cur, chosen: list, lib, noise, steps: list, max_st
             steps.extend(trial_steps)
             return new
     return None
+
+
+def follow_recommendations(prep: Prepared, max_steps: int = 6) -> tuple[list[str], Diagnosis]:
+    """The recommendation chain as a user follows it with ``teleop diagnose --add``: diagnose, add what is
+    recommended, diagnose again, until nothing (or an effect already added) is recommended or ``max_steps``
+    effects were added. Returns the effects added and the last diagnosis."""
+    add: list[str] = []
+    while True:
+        dg = diagnose(prep, add=add)
+        rec = dg.recommendation
+        if not rec or rec in add or len(add) >= max_steps:
+            return add, dg
+        add.append(rec)
 
 
 def fit_base_lstsq(prep: Prepared, model: Sequence[str] = T.BASE_TERMS):

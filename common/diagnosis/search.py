@@ -152,9 +152,9 @@ class Search:
         f = self.fit(c.state) if refit is None else refit
         if not f.rms_error_N < c.rms_error_N:
             return c
-        refit = [T.parse_spec(x) for x in f.state.specs]
-        hc = [t for t in refit if t.name == "hunt_crossley"]
-        if hc and soft_contact(t.name for t in refit) and hc[0].args["n"] <= HC_N_RANGE[0] + 0.05:
+        terms = [T.parse_spec(x) for x in f.state.specs]
+        hc = [t for t in terms if t.name == "hunt_crossley"]
+        if hc and soft_contact(t.name for t in terms) and hc[0].args["n"] <= HC_N_RANGE[0] + 0.05:
             # n driven to 1 with no linear spring: a linear spring with each contact's position refitted (geometry,
             # not a soft contact: hunt_crossley's own candidate is implausible there too), not a better shape
             return c

@@ -44,24 +44,13 @@ def test_the_free_depth_law_does_not_block_a_hidden_cubic_spring():
     assert dg.recommended_set == ["cubic_stiffness"]
 
 
-def _chain(prep, max_steps=6):
-    """The recommendation chain as ``teleop diagnose --add`` follows it (the benchmark's ``run_chain``)."""
-    add: list[str] = []
-    for _ in range(max_steps):
-        dg = D.diagnose(prep, add=add)
-        if not dg.recommendation or dg.recommendation in add:
-            break
-        add.append(dg.recommendation)
-    return add
-
-
 @pytest.mark.parametrize("seed", [3, 5])
 def test_a_cubic_spring_under_a_hunt_crossley_contact_is_found_with_n_searched_again(seed):
     # hunt_crossley's n, fitted first, bends towards the cubic spring it lacks; judged with that n frozen, the
     # cubic term looked useless and the chain ended on hunt_crossley alone (it must search n again with it in)
     par = {"hunt_crossley": {"n": 2.0, "k": 1.0e5, "lam": 2.0e4}, "cubic_stiffness": {"k3": 3.0e6}}
     r = csvgen.generate(["hunt_crossley", "cubic_stiffness"], seed=seed, duration_s=30.0, params=par)
-    assert sorted(_chain(D.prepare(r.t, r.x, r.f))) == ["cubic_stiffness", "hunt_crossley"]
+    assert sorted(D.follow_recommendations(D.prepare(r.t, r.x, r.f))[0]) == ["cubic_stiffness", "hunt_crossley"]
 
 
 def test_add_reports_the_refitted_candidate_the_sweep_judged_and_the_look_ahead_stays_with_it():
