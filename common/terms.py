@@ -72,6 +72,7 @@ class Term:
     excitation: tuple[float, ...] = ()
     args: dict = field(default_factory=dict)
     context: bool = False   # regressor(x, xd, xdd, ctx): also gets time and the contact episode (offline only)
+    depth_free: bool = False   # its columns do not depend on x (the searches over contact points keep them)
 
     def __post_init__(self) -> None:
         k = len(self.params)
@@ -332,7 +333,7 @@ def _mass() -> Term:
         meaning="inertia of the environment object moving with the tool (m_e, eq. 2)",
         regressor=lambda x, xd, xdd: xdd,
         scalar=lambda x, xd, xdd: (xdd,),
-        bounds=((0.0, INF),), inertial=True, excitation=(0.02,),  # m/s²
+        bounds=((0.0, INF),), inertial=True, excitation=(0.02,), depth_free=True,  # m/s²
     )
 
 
@@ -343,7 +344,7 @@ def _damping() -> Term:
         meaning="viscous damping of the environment (b_e, eq. 2)",
         regressor=lambda x, xd, xdd: xd,
         scalar=lambda x, xd, xdd: (xd,),
-        bounds=((0.0, INF),), excitation=(0.002,),  # m/s
+        bounds=((0.0, INF),), excitation=(0.002,), depth_free=True,  # m/s
     )
 
 
@@ -376,6 +377,7 @@ def _coulomb(v_s: float = 0.002) -> Term:
         regressor=lambda x, xd, xdd: np.tanh(xd / v_s),
         scalar=lambda x, xd, xdd: (math.tanh(xd / v_s),),
         bounds=((0.0, INF),), spec=_spec("coulomb", v_s=v_s) if v_s != 0.002 else "coulomb", args={"v_s": v_s},
+        depth_free=True,
     )
 
 
@@ -392,12 +394,17 @@ def _stribeck(v_s: float = 0.01, v_c: float = 0.002) -> Term:
         regressor=lambda x, xd, xdd: np.exp(-(xd / v_s) ** 2) * np.tanh(xd / v_c),
         scalar=lambda x, xd, xdd: (math.exp(-(xd / v_s) ** 2) * math.tanh(xd / v_c),),
         bounds=((0.0, INF),), spec=_spec("stribeck", v_s=v_s, v_c=v_c) if (v_s, v_c) != (0.01, 0.002) else "stribeck",
-        args={"v_s": v_s, "v_c": v_c},
+        args={"v_s": v_s, "v_c": v_c}, depth_free=True,
     )
 
 
 def _pos_pow(x, n):
     return np.power(np.maximum(x, 0.0), n)
+
+
+def _hc_columns(x, xd, n):
+    p = _pos_pow(x, n)   # once for both columns (the power is most of a hunt_crossley search's time)
+    return np.column_stack([p, p * xd])
 
 
 @register("hunt_crossley")
@@ -414,7 +421,7 @@ def _hunt_crossley(n: float = 1.5) -> Term:
         name="hunt_crossley", params=("hc_k", "hc_lambda"), units=(f"N/m^{n:g}", f"N·s/m^{n + 1:g}"),
         symbols=(f"x^{n:g}", f"x^{n:g}·ẋ"),
         meaning="Hunt–Crossley contact: stiffness and damping that grow with penetration (soft, nonlinear contact)",
-        regressor=lambda x, xd, xdd: np.column_stack([_pos_pow(x, n), _pos_pow(x, n) * xd]),
+        regressor=lambda x, xd, xdd: _hc_columns(x, xd, n),
         scalar=sc, bounds=((0.0, INF), (0.0, INF)), spec=_spec("hunt_crossley", n=float(n)), args={"n": float(n)},
     )
 
@@ -437,7 +444,7 @@ def _quadratic_damping() -> Term:
         meaning="drag that grows with the square of speed (fluid or turbulent damping, c·ẋ|ẋ|)",
         regressor=lambda x, xd, xdd: xd * np.abs(xd),
         scalar=lambda x, xd, xdd: (xd * abs(xd),),
-        bounds=((0.0, INF),),
+        bounds=((0.0, INF),), depth_free=True,
     )
 
 
@@ -448,5 +455,5 @@ def _preload() -> Term:
         meaning="constant force step at contact (pre-loaded spring, or a contact position that is off)",
         regressor=lambda x, xd, xdd: np.ones_like(x),
         scalar=lambda x, xd, xdd: (1.0,),
-        bounds=((-INF, INF),),
+        bounds=((-INF, INF),), depth_free=True,
     )

@@ -141,6 +141,11 @@ class Effect:
     def evaluate(self, s, st, current, model_terms, plans) -> list:
         raise NotImplementedError
 
+    def plan_items(self, plans) -> list | None:
+        """The plans whose candidates ``evaluate`` makes one each, independently of the others (its result is
+        their candidates in this order), or None where the plans make their candidates together."""
+        return None
+
     def follow_up(self, s, st, model_terms, own: list, out: list) -> None:
         """After every effect of a library sweep was evaluated (``out``): optional look-ahead."""
 
@@ -178,6 +183,9 @@ class Terms(Effect):
         if term.name in set(T.parse_spec(x).name for x in st.specs):
             raise ValueError(f"{term.name} is already in the model")
         return term.spec
+
+    def plan_items(self, plans):
+        return list(plans)
 
     def evaluate(self, s, st, current, model_terms, plans):
         s.progress("linear candidates", None)
@@ -263,6 +271,9 @@ class Shaped(Effect):
             return e.columns([self._term(name, keys, pt)], xe, xd, xdd)
 
         return keys, grid_search(e, BatchSSE(e, columns_at, e.y[e.sub], e.sub_slices, fixed=A0), grids)
+
+    def plan_items(self, plans):
+        return list(dict.fromkeys(plans))
 
     def evaluate(self, s, st, current, model_terms, plans):
         out = []

@@ -47,6 +47,7 @@ class Engine:
         self.frange = float(np.max(self.y) - np.min(self.y)) if self.n else 1.0
         self._ctx = None
         self._sub_arrays = None
+        self._sub_delayed: dict = {}
         self.depth_scale = float(np.quantile(self.xe, 0.95)) if self.n else 1e-3
 
     # -- states -------------------------------------------------------------
@@ -65,14 +66,26 @@ class Engine:
             xe_s, xd_s, xdd_s, t_s, i_s = self._sub_arrays
             if d == 0.0:   # copies, as the indexing below makes: callers may write into them
                 return xe_s + dl, xd_s.copy(), xdd_s.copy()
+            if d not in self._sub_delayed:   # the delay searches ask for the same delays model after model
+                if len(self._sub_delayed) >= self.SUB_DELAYED_MAX:
+                    self._sub_delayed.clear()
+                self._sub_delayed[d] = self._delayed(d, t_s, i_s, self.ep_of[sel])
+            xs_c, xds, xdds = self._sub_delayed[d]
+            return xs_c + dl, xds.copy(), xdds.copy()
         else:
             if d == 0.0:
                 return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
             t_s, i_s = self.t[sel], self.idx[sel]
+        xs_c, xds, xdds = self._delayed(d, t_s, i_s, self.ep_of[sel])
+        return xs_c + dl, xds, xdds
+
+    SUB_DELAYED_MAX = 256   # delays whose search-subset arrays are kept (3 arrays of ≤ max_search each)
+
+    def _delayed(self, d, t_s, i_s, ep):
+        """(x − contact position, ẋ, ẍ) at t − d for the samples at times ``t_s`` (indices ``i_s``, episodes ``ep``)."""
         p = self.p
-        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd), 
+        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd),
                                    guess=i_s - int(round(d / p.dt_s)) if p.dt_s > 0 else None)
-        ep = self.ep_of[sel]
         if len(self.t_on) and not p.contact_position_given:
             # the force step came d late: the contact was where the tool was d earlier. The step's own position
             # is moved by the motion over d at the onset (not replaced by the position then: after a bounce the
@@ -82,7 +95,7 @@ class Engine:
             xc = self.xc_ep[ep]                            # a given contact position is a geometric fact
         else:
             xc = 0.0
-        return xs - xc + dl, xds, xdds
+        return xs - xc, xds, xdds
 
     # -- columns ------------------------------------------------------------
     def context(self, m: int):
@@ -107,6 +120,18 @@ class Engine:
             out[:, j:j + t.n_params] = t.columns(xe, xd, xdd, ctx)
             j += t.n_params
         return out
+
+    def columns_at_depth(self, term_list, base, xe, xd, xdd):
+        """``columns(term_list, xe, xd, xdd)`` written into ``base``, the same columns at another x_e (the same
+        ẋ, ẍ): only the terms that depend on x_e are built again (not ``depth_free``; a shift of the contact
+        points leaves friction, damping, mass as they were)."""
+        j = 0
+        for t in term_list:
+            if not t.depth_free:
+                ctx = self.context(len(xe)) if t.context else None
+                base[:, j:j + t.n_params] = t.columns(xe, xd, xdd, ctx)
+            j += t.n_params
+        return base
 
     # -- per-fold sums ------------------------------------------------------
     def grams(self, A, y, slices):
@@ -165,24 +190,39 @@ class Engine:
         th = self.solve_many(GG, bb)
         return np.concatenate([yt - yy, [yt]]) - np.einsum("kq,kq->k", th, bb)
 
-    def train_sse_many(self, As, y, slices):
+    def train_sse_many(self, As, y, slices, fixed=None, fixed_grams=None):
         """``train_sse`` of all columns for a stack of column blocks As (P, m, q) at once: per-fold Gram
-        matrices with one batched product per fold, every fold's (and the all-data) system in one LAPACK call."""
-        P, _, q = As.shape
+        matrices with one batched product per fold, every fold's (and the all-data) system in one LAPACK call.
+        ``fixed``: (m, p0) columns shared by every block, put before each block's own (``fixed_grams``: their
+        per-fold Gram blocks, as that returns them, when the caller has them already)."""
+        P, _, c = As.shape
         K = len(slices)
+        p0 = 0 if fixed is None else fixed.shape[1]
+        q = p0 + c
         G = np.empty((P, K, q, q))
         b = np.empty((P, K, q))
         yy = np.empty(K)
+        F = (fixed_grams or self.fixed_grams(fixed, y, slices)) if p0 else None
         for k, s in enumerate(slices):
             Ak = As[:, s]
-            G[:, k] = np.matmul(Ak.transpose(0, 2, 1), Ak)
-            b[:, k] = np.matmul(y[s], Ak)
+            if p0:   # the shared columns' own blocks once, their products with each block's columns
+                G[:, k, :p0, :p0] = F[0][k]
+                G[:, k, :p0, p0:] = np.matmul(fixed[s].T, Ak)
+                G[:, k, p0:, :p0] = G[:, k, :p0, p0:].transpose(0, 2, 1)
+                b[:, k, :p0] = F[1][k]
+            G[:, k, p0:, p0:] = np.matmul(Ak.transpose(0, 2, 1), Ak)
+            b[:, k, p0:] = np.matmul(y[s], Ak)
             yy[k] = y[s] @ y[s]
         Gt, bt, yt = G.sum(1), b.sum(1), yy.sum()
         GG = np.concatenate([Gt[:, None] - G, Gt[:, None]], axis=1)
         bb = np.concatenate([bt[:, None] - b, bt[:, None]], axis=1)
         th = self.solve_many(GG.reshape(-1, q, q), bb.reshape(-1, q)).reshape(P, K + 1, q)
         return np.concatenate([yt - yy, [yt]])[None] - np.einsum("pkq,pkq->pk", th, bb)
+
+    @staticmethod
+    def fixed_grams(fixed, y, slices):
+        """Per-fold Gram blocks (K, p0, p0) and right-hand sides (K, p0) of shared columns ``fixed``."""
+        return (np.stack([fixed[s].T @ fixed[s] for s in slices]), np.stack([y[s] @ fixed[s] for s in slices]))
 
     def cv(self, A, cols=None):
         """Held-out residuals (blocked K-fold) and the all-data fit, for columns ``cols`` of A."""
@@ -304,6 +344,7 @@ class BatchSSE:
     def __init__(self, eng: Engine, columns_at, y, slices, fixed=None):
         self.eng, self.columns_at, self.y, self.slices = eng, columns_at, y, slices
         self.fixed = fixed
+        self._fixed_grams = None if fixed is None else Engine.fixed_grams(fixed, y, slices)
 
     def __call__(self, point):
         return self.many([point])[0]
@@ -311,17 +352,14 @@ class BatchSSE:
     def many(self, points):
         out = []
         first = self.columns_at(points[0])
-        p0 = 0 if self.fixed is None else self.fixed.shape[1]
-        m, q = first.shape[0], p0 + first.shape[1]
-        step = max(1, int(self.CHUNK_BYTES // max(8 * m * q, 1)))
+        m, c = first.shape
+        step = max(1, int(self.CHUNK_BYTES // max(8 * m * c, 1)))
         for i in range(0, len(points), step):
             pts = points[i:i + step]
-            block = np.empty((len(pts), m, q))
-            if p0:
-                block[:, :, :p0] = self.fixed
+            block = np.empty((len(pts), m, c))
             for k, pt in enumerate(pts):
-                block[k, :, p0:] = first if i + k == 0 else self.columns_at(pt)
-            out.append(self.eng.train_sse_many(block, self.y, self.slices))
+                block[k] = first if i + k == 0 else self.columns_at(pt)
+            out.append(self.eng.train_sse_many(block, self.y, self.slices, self.fixed, self._fixed_grams))
         return np.concatenate(out)
 
 

@@ -29,6 +29,7 @@ def diagnose(
     add: Sequence[str] = (),
     folds: int = 5,
     progress: Callable | None = None,
+    search: Search | None = None,
 ) -> Diagnosis:
     """Fit ``model`` (term specs, may include ``force_delay(d=...)``), apply ``add`` in turn, rank candidates.
 
@@ -36,12 +37,19 @@ def diagnose(
     plus ``force_delay`` and ``contact_position``). ``add``: specs applied in
     turn, each refitted with the nonlinear parameters searched again.
     ``progress(stage, fraction)`` is called between stages (the CLI prints it
-    on stderr for long records).
+    on stderr for long records). ``search``: the :class:`Search` of an earlier
+    diagnosis of the same record with the same folds, whose fits and candidate
+    sweeps are reused (the same results, computed once: see
+    :func:`follow_recommendations`).
     """
     if len(prep.contact_idx) < 20:
         raise ValueError(f"only {len(prep.contact_idx)} contact samples (force above the noise floor with x_e > 0): "
                          "not enough to fit a model")
-    dg = Search(prep, folds, progress)
+    if search is not None and (search.prep is not prep or search.folds != folds):
+        raise ValueError("search: from a diagnosis of another record or with other folds")
+    dg = search if search is not None else Search(prep, folds, progress)
+    if progress is not None:
+        dg.progress = progress
     lib = list(library) if library is not None else default_library()
     geometry = "contact_position" in lib and "contact_position" not in [a.strip() for a in add]
     lib = [n for n in lib if n != "contact_position"] if geometry else lib
@@ -398,10 +406,13 @@ def _swap_simpler(dg: Search, cur, chosen: list, lib, noise, steps: list, max_st
 def follow_recommendations(prep: Prepared, max_steps: int = 6) -> tuple[list[str], Diagnosis]:
     """The recommendation chain as a user follows it with ``teleop diagnose --add``: diagnose, add what is
     recommended, diagnose again, until nothing (or an effect already added) is recommended or ``max_steps``
-    effects were added. Returns the effects added and the last diagnosis."""
+    effects were added. Returns the effects added and the last diagnosis. The steps share one
+    :class:`Search`: step k+1 refits the models step k fitted (its start, its ``--add`` steps, its set
+    selection), which are computed once."""
     add: list[str] = []
+    search = Search(prep, 5, None)
     while True:
-        dg = diagnose(prep, add=add)
+        dg = diagnose(prep, add=add, search=search)
         rec = dg.recommendation
         if not rec or rec in add or len(add) >= max_steps:
             return add, dg

@@ -8,6 +8,8 @@ evaluated is in :mod:`common.diagnosis.effects`.
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import math
 from typing import Callable, Sequence
 
@@ -19,14 +21,37 @@ from .effects import EFFECTS, effect_for_name, effect_for_spec
 from .engine import BatchSSE, Engine, as_episode_array, grid_search, rms_of, soft_contact
 from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
 
-__all__ = ["Search"]
+__all__ = ["Search", "fit_key", "state_key"]
+
+
+def state_key(st: ModelState) -> tuple:
+    """A model state as a dict key (its numbers bit for bit)."""
+    shift = st.contact_shift_m
+    shift = ("a", np.asarray(shift, float).tobytes()) if isinstance(shift, np.ndarray) else float(shift)
+    return (tuple(st.specs), shift, float(st.force_delay_s), tuple(st.free), st.rest_position_m)
+
+
+def fit_key(f: Fit) -> tuple:
+    """What a candidate sweep reads of the current fit (its state, errors and prediction), as a dict key."""
+    h = hashlib.blake2b(np.ascontiguousarray(f.residual).tobytes(), digest_size=16)
+    h.update(np.ascontiguousarray(f.predicted).tobytes())
+    return (state_key(f.state), float(f.rms_error_N), tuple(f.implausible), h.digest())
 
 
 class Search:
+    """The searches of one record. A fit and a candidate sweep are functions of the model state (and, for a
+    sweep, of the current fit and the library): each is computed once and kept, so the diagnoses of a
+    recommendation chain (:func:`~common.diagnosis.pipeline.follow_recommendations`), which share one search,
+    fit each model once instead of once per step."""
+
     def __init__(self, prep: Prepared, folds: int, progress: Callable | None):
         self.prep = prep
+        self.folds = folds
         self.eng = Engine(prep, folds=folds)
         self.progress = progress or (lambda stage, frac=None: None)
+        self._fits: dict = {}
+        self._sweeps: dict = {}
+        self._evaluated: dict = {}
         e = self.eng
         if e.n:
             self.x0 = float(np.median(e.xe[e.xe > 0])) if np.any(e.xe > 0) else 1e-3
@@ -41,8 +66,14 @@ class Search:
         the diagnosis (not given), are searched again on all contact data
         whenever the model changes (an effect added later changes them), and a
         soft-contact model gets its per-episode contact points refined (each
-        effect's ``retune``, in their ``retune_order``).
+        effect's ``retune``, in their ``retune_order``). Kept per state (see the class).
         """
+        key = state_key(st)
+        if key not in self._fits:
+            self._fits[key] = self._fit(st)
+        return self._fits[key]
+
+    def _fit(self, st: ModelState) -> Fit:
         model = T.Model(st.specs)
         terms = list(model.terms)
         for eff in sorted(EFFECTS, key=lambda x: x.retune_order):
@@ -94,7 +125,18 @@ class Search:
     # candidates ------------------------------------------------------------
     # candidates ------------------------------------------------------------
     def candidates(self, st: ModelState, current: Fit, library: Sequence[str], only: str | None = None):
-        """Evaluate candidates against the current fit; ``only``: one effect spec (for --add)."""
+        """Evaluate candidates against the current fit; ``only``: one effect spec (for --add).
+
+        Kept per (state, current fit, what is evaluated): a new list of the same candidates on a repeat.
+        """
+        plans = self._plans(st, library, only)
+        key = (state_key(st), fit_key(current), only is None,
+               tuple((eff.kind, repr(p)) for eff, p in plans.items()))
+        if key not in self._sweeps:
+            self._sweeps[key] = self._candidates(st, current, plans, only)
+        return list(self._sweeps[key])
+
+    def _plans(self, st, library, only):
         plans: dict = {}
         if only is not None:
             eff = effect_for_spec(only)
@@ -109,12 +151,15 @@ class Search:
                 if plan is None:
                     continue
                 plans.setdefault(eff, []).append(plan)
+        return plans
+
+    def _candidates(self, st, current, plans, only):
         out: list[Candidate] = []
         model_terms = list(T.Model(st.specs).terms)
         own = {}
         for eff in EFFECTS:
             if eff in plans:
-                own[eff] = eff.evaluate(self, st, current, model_terms, plans[eff])
+                own[eff] = self._evaluate(eff, st, current, model_terms, plans[eff])
                 out += own[eff]
         if only is None:
             for eff in EFFECTS:
@@ -122,6 +167,25 @@ class Search:
                     eff.follow_up(self, st, model_terms, own[eff], out)
             out = [self.reshaped(st, current, c) if c.kind == "term" else c for c in out]
         return out
+
+    def _evaluate(self, eff, st, current, model_terms, plans) -> list:
+        """``eff.evaluate``, each candidate evaluated once per (state, current fit) and handed out as a copy (a
+        sweep's look-ahead and reshaping write to its own). Plans that ``eff`` evaluates one by one
+        (``plan_items``) are kept one by one: another sweep of the same model needs only those it lacks."""
+        base = (state_key(st), fit_key(current), eff.kind)
+        items = eff.plan_items(plans)
+        if items is None:
+            key = base + (repr(plans),)
+            if key not in self._evaluated:
+                self._evaluated[key] = eff.evaluate(self, st, current, model_terms, plans)
+            return [copy.copy(c) for c in self._evaluated[key]]
+        keys = [base + (repr(p),) for p in items]
+        todo = [p for p, k in zip(items, keys) if k not in self._evaluated]
+        if todo:
+            for k, c in zip([base + (repr(p),) for p in todo], eff.evaluate(self, st, current, model_terms, todo),
+                            strict=True):
+                self._evaluated[k] = c
+        return [copy.copy(self._evaluated[k]) for k in keys]
 
     # what each fitted shape parameter of the model trades with: hunt_crossley's n with the depth laws,
     # a friction's smoothing and decay speeds with the speed laws
@@ -179,9 +243,12 @@ class Search:
         def shifts(X):
             return base + (xc - X)
 
+        _, xd, xdd = e.state_arrays(st, where=sub)
+        A0 = e.columns(terms, *e.state_arrays(st, where=sub, shift=shifts(0.0)))
+
         def columns_at(pt):
-            xe, xd, xdd = e.state_arrays(st, where=sub, shift=shifts(pt[0]))
-            return e.columns(terms, xe, xd, xdd)
+            xe = e.state_arrays(st, where=sub, shift=shifts(pt[0]))[0]   # ẋ, ẍ do not move with X
+            return e.columns_at_depth(terms, A0.copy(), xe, xd, xdd)
 
         span = 0.1 * e.depth_scale
         grid = np.linspace(float(xc.min()) - span, float(xc.max()) + 0.5 * span, 41)
@@ -274,8 +341,9 @@ class Search:
             theta = self.fit_sub(terms, xe, xd, xdd, y)
             grid = np.linspace(-half, half, 25)
             sse = np.empty((len(grid), n_ep))
+            A = e.columns(terms, xe, xd, xdd)
             for j, g in enumerate(grid):
-                pred = e.columns(terms, xe + g, xd, xdd) @ theta
+                pred = e.columns_at_depth(terms, A, xe + g, xd, xdd) @ theta
                 sse[j] = np.bincount(ep, weights=(y - pred) ** 2, minlength=n_ep)
             jb = np.argmin(sse, axis=0)
             h = grid[1] - grid[0]

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common import diagnosis as D
 from common import terms as T
 from common.diagnosis.engine import BatchSSE, Engine, interp_many
+from common.diagnosis.search import Search
 from tests.helpers import csvgen
 
 
@@ -68,4 +70,39 @@ def test_batched_grid_sse_is_the_per_point_sse():
     mass = e.columns([T.parse_spec("mass")], xe, xd, xdd)        # the same columns, the fixed one given apart
     split = BatchSSE(e, lambda pt: columns_at(pt)[:, 1:], y, e.sub_slices, fixed=mass)
     split.CHUNK_BYTES = batch.CHUNK_BYTES
-    assert np.array_equal(split.many(pts), got)
+    # its Gram blocks summed apart (once for the fixed columns): the same sums in another order
+    np.testing.assert_allclose(split.many(pts), got, rtol=1e-9)
+
+
+def test_columns_at_depth_is_the_full_build():
+    """The searches over contact points rebuild only the terms that depend on x_e: the same columns as a full build."""
+    rec = csvgen.generate(["coulomb"], seed=2, duration_s=12.0)
+    e = Engine(D.prepare(rec.t, rec.x, rec.f))
+    xe, xd, xdd = e.state_arrays(D.ModelState(["mass"]), where=e.sub)
+    terms = [T.parse_spec(s) for s in ("mass", "damping", "stiffness", "coulomb", "hunt_crossley(n=1.7)",
+                                       "cubic_stiffness", "quadratic_damping", "preload")]
+    A = e.columns(terms, xe, xd, xdd)
+    for g in (-3e-4, 1e-3):
+        assert np.array_equal(e.columns_at_depth(terms, A.copy(), xe + g, xd, xdd), e.columns(terms, xe + g, xd, xdd))
+
+
+def test_a_shared_search_gives_each_step_the_fresh_answer():
+    """follow_recommendations' steps share one Search (its fits and candidate sweeps kept): every step's diagnosis
+    is the one a fresh search gives, to the last digit."""
+    rec = csvgen.generate(["coulomb", "cubic_stiffness"], seed=3, duration_s=12.0)
+    prep = D.prepare(rec.t, rec.x, rec.f)
+    search = Search(prep, 5, None)
+    add: list[str] = []
+    for _step in range(3):
+        shared = D.diagnose(prep, add=add, search=search)
+        fresh = D.diagnose(prep, add=add)
+        assert (shared.recommendation, shared.recommended_set) == (fresh.recommendation, fresh.recommended_set)
+        assert [(c.effect, c.variant, c.rms_error_N, c.with_contact) for c in shared.candidates] == \
+            [(c.effect, c.variant, c.rms_error_N, c.with_contact) for c in fresh.candidates]
+        assert np.array_equal(shared.fit.theta, fresh.fit.theta) and shared.fit.state.specs == fresh.fit.state.specs
+        if not shared.recommendation or shared.recommendation in add:
+            break
+        add.append(shared.recommendation)
+    assert add, "the record's chain adds something (else the steps share nothing)"
+    with pytest.raises(ValueError, match="another record"):
+        D.diagnose(D.prepare(rec.t, rec.x, rec.f), search=search)
