@@ -3,9 +3,9 @@
 Imperative shell around :class:`master.core.MasterController` and an operator
 (the scripted :class:`master.operator.SimulatedOperator` by default). The
 local loop runs at 1 kHz on the monotonic clock and never waits on the
-network: Zenoh callbacks put arriving ``state``/``params`` bytes into an inbox
-that the loop drains at the start of a period (arrival times stamped in the
-callback), then the operator feels the force of the virtual model (eq. 11)
+network: arriving ``state``/``params`` wait in Zenoh's own queues
+(``common.shell.zenoh_session.PolledInbox``), which the loop empties at the
+start of a period (arrival time: that period's), then the operator feels the force of the virtual model (eq. 11)
 computed in the same period, and a ``cmd`` goes out every 1/cmd-rate s.
 
 Link status (round trip from the echoed command sequence number, loss from
@@ -52,13 +52,17 @@ from common import terms as terms_mod
 from common import wire
 from common.shell import realtime
 from common.shell import runtime as rt
-from common.shell.zenoh_session import Inbox, LivelinessWatch, describe, publisher
+from common.shell.zenoh_session import PolledInbox, LivelinessWatch, describe, publisher
 from master import series as master_series
 from master.console import Console, DrivenOperator, next_terms
 from master.core import MasterController
 from master.live_diagnosis import LiveDiagnosis
 from master.series import MASTER_COLUMNS
 from master.vision_worker import VisionWorker
+
+#: samples each key's queue holds inside Zenoh before the sender is held back (``PolledInbox``): states for
+#: 0.128 s at 1 kHz, params 16
+STATE_QUEUE, PARAMS_QUEUE = 128, 16
 
 @dataclass
 class MasterOptions:
@@ -117,7 +121,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     rejects = wire.RejectCounter()
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
-    inbox = Inbox(clock=clock, limits=wire.MAX_PAYLOAD_BYTES)  # oversize payloads are refused uncopied
+    # oversize payloads are refused uncopied
+    inbox = PolledInbox({"state": STATE_QUEUE, "params": PARAMS_QUEUE}, clock=clock, limits=wire.MAX_PAYLOAD_BYTES)
     vm = master.vm
     link = master.link
     t = 0.0
@@ -168,7 +173,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         token = session.liveliness().declare_token(wire.alive_key(robot, "master"))
         stack.callback(token.undeclare)
         for k in (k_state, k_params):
-            stack.callback(session.declare_subscriber(k, inbox.callback).undeclare)
+            stack.callback(inbox.subscribe(session, k).undeclare)
         if vw is not None:
             stack.callback(session.declare_subscriber(wire.key(robot, "frame"), vw.callback).undeclare)
         slaves = stack.enter_context(LivelinessWatch(session, wire.alive_key(robot, "slave"), clock=clock))
@@ -290,6 +295,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
         "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
+        "inbox_full": inbox.full,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,
                  "unanswerable": link.unanswerable, "max_round_trip_s": opts.max_round_trip_s,

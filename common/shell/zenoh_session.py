@@ -24,6 +24,10 @@ Imperative shell. Three things live here (the flags that feed :func:`make_config
   ``budget_s`` (0.4 ms) of the caller's time and leaves the rest for the next
   one, so a flood of messages (valid or not) spreads over several periods
   instead of stalling one: a 1 kHz loop keeps its period.
+* :class:`PolledInbox`: the slave's and the master's 1 kHz loops take their
+  samples from Zenoh's own queues instead (no Python on Zenoh's threads, so
+  no Zenoh thread holds the GIL at the loop's deadline; back-pressure instead
+  of drops); netem, which waits for arrivals, keeps :class:`Inbox`.
 * :class:`LivelinessWatch`: watches liveliness tokens and reports appear/disappear
   events through an inbox in the same way.
 """
@@ -41,6 +45,7 @@ import zenoh
 __all__ = [
     "make_config",
     "Inbox",
+    "PolledInbox",
     "Oversize",
     "LivelinessWatch",
     "publisher",
@@ -77,7 +82,9 @@ def make_config(connect: Iterable[str] = (), listen: Iterable[str] = (), *, mode
 
 
 #: the largest message a session reassembles (Zenoh's default: 1 GiB): twice the largest valid payload (a frame,
-#: ``wire.MAX_PAYLOAD_BYTES["frame"]``, 2.06 MiB); a larger one is dropped by Zenoh before any of it reaches Python
+#: ``wire.MAX_PAYLOAD_BYTES["frame"]``, 2.06 MiB); a larger one is dropped by Zenoh before any of it reaches
+#: Python -- not to the byte: measured with eclipse-zenoh 1.10.2 on loopback (3 tries each), 6 MiB messages still
+#: arrived every time, 8 MiB ones 2 times of 3, 16, 32 and 64 MiB ones never: the bound is about twice this
 MAX_MESSAGE_BYTES = 4 * 1024 * 1024
 
 
@@ -276,3 +283,89 @@ def publisher(session: zenoh.Session, key_expr: str, *, channel: str, block: boo
     if channel == "frame":
         return session.declare_publisher(key_expr, congestion_control=cc.DROP, priority=zenoh.Priority.DATA_LOW)
     return session.declare_publisher(key_expr, congestion_control=cc.BLOCK, priority=zenoh.Priority.DATA_HIGH)
+
+
+
+class PolledInbox:
+    """Zenoh's own bounded queue per key, emptied by the node's loop: no Python runs on Zenoh's threads.
+
+    What the 1 kHz loops of the slave and the master use (issue 15). An :class:`Inbox` callback runs on a Zenoh
+    thread and needs the GIL; under ``--realtime`` with every core busy, such a thread that took the GIL while
+    the loop slept is kept off the cores by other real-time loops, and the loop waits for it at its deadline
+    (priority inversion through the GIL). Here each key has a ``zenoh.handlers.FifoChannel`` filled by Zenoh in
+    Rust, and :meth:`drain` takes its samples with ``try_recv()`` (0.14 µs when empty) in the loop's period.
+    Measured (``bench/bench_loops.py --load 2 --repeat 5``, 2-core VM, docs/performance.md): with ``--realtime``
+    and 100 Hz state both nodes' p99 within 1.25x of the real-time bare loop's in 5 of 5 runs (2-3 of 5 with
+    callbacks).
+
+    Against :class:`Inbox`:
+
+    * ``t_rx`` is when the loop took the sample (the period it is acted on), not when Zenoh delivered it: at
+      most one period plus the drain later;
+    * order is kept per key; keys are emptied in the order they were subscribed (the slave's commands before its
+      models), all under one ``budget_s`` per drain (the first sample always);
+    * nothing is dropped: a full queue (``capacity``) holds Zenoh's receiving task back until the loop takes
+      from it (back-pressure to the sender: a publisher with congestion control *block* waits, one with *drop*
+      drops at its end), so every sample that arrives is taken, counted and refused or used in turn;
+      ``full`` counts the drains that found a queue full. A held-back receiving task holds back everything
+      else that link carries too (other keys, liveliness), and a peer's *blocking* puts on it wait;
+    * memory: at most ``capacity`` samples per key wait inside Zenoh, each as large as Zenoh delivers it (see
+      ``MAX_MESSAGE_BYTES``); a payload over its channel's limit in ``limits`` is not copied out (an
+      :class:`Oversize` stands for it, as in :class:`Inbox`), so a running loop frees such a sample as fast as it
+      takes it.
+    """
+
+    def __init__(self, capacity: dict[str, int], *, clock=None, limits=None, budget_s: float = 0.0004):
+        self.capacity = {str(k): int(v) for k, v in capacity.items()}  # {channel (a key's last segment): samples}
+        if not self.capacity or min(self.capacity.values()) < 1:
+            raise ValueError(f"capacity must give each channel >= 1 sample, got {capacity!r}")
+        self.clock = clock or time.monotonic
+        self.limits = dict(limits) if limits else None
+        self.budget_s = float(budget_s)
+        self.subs: list[tuple[str, int, object]] = []  # (key, capacity, subscriber)
+        self.received = 0
+        self.oversize = 0
+        self.budget_hits = 0  # drains that stopped on the budget with samples perhaps left
+        self.full = 0  # drains that found a key's queue full (its sender was held back)
+        self.dropped = 0  # never: a full queue holds Zenoh back instead (the counter :class:`Inbox` has)
+
+    def subscribe(self, session: zenoh.Session, key: str):
+        """``declare_subscriber`` for ``key`` with its queue; returns the subscriber (undeclare it when done)."""
+        channel = key.rsplit("/", 1)[-1]
+        if channel not in self.capacity:
+            raise ValueError(f"no capacity for channel {channel!r} (key {key!r})")
+        n = self.capacity[channel]
+        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(n))
+        self.subs.append((key, n, sub))
+        return sub
+
+    def drain(self, limit: int = 10_000):
+        """Yield ``(t_rx, key, payload bytes | Oversize)``: each key's samples oldest first, at most ``limit`` in
+        all and, after the first, only while ``budget_s`` (the caller's work on each included) lasts."""
+        perf = time.perf_counter
+        end = perf() + self.budget_s if self.budget_s > 0 else None
+        limits = self.limits
+        i = 0
+        for key, cap, sub in self.subs:
+            channel = key.rsplit("/", 1)[-1]
+            taken = 0
+            while i < limit:
+                if end is not None and i and perf() > end:
+                    self.budget_hits += 1
+                    return
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                i += 1
+                taken += 1
+                if taken == cap:
+                    self.full += 1
+                self.received += 1
+                payload = sample.payload
+                if limits is not None:
+                    n = len(payload)  # ZBytes.__len__: no copy
+                    if n > limits.get(channel, n):
+                        self.oversize += 1
+                        yield self.clock(), key, Oversize(n)
+                        continue
+                yield self.clock(), key, payload.to_bytes()

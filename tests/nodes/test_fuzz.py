@@ -349,6 +349,12 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
     # the bare loop's median is 3-6 ms) -- within 1.5x the bare loop's median measured beside it (bench_loops
     # --load 2: the nodes' medians are 0.9-1.2x the bare loop's)
     assert loop["p50_ms"] < max(0.1, 1.5 * (bare_loop["p50_ms"] or 0.0)), (loop, bare_loop)
+    # and so did the master, though the slave's queues were flooded: a full queue holds Zenoh's receiving task
+    # back (common.shell.zenoh_session.PolledInbox), and the master's blocking puts (models) on that link must
+    # not stall its loop; same margins as the slave's (its statistics are reset at the same moment)
+    mloop = ms["loop"]
+    assert mloop["missed_pct"] <= bare_loop["missed_pct"] + 5.0, (mloop, bare_loop)
+    assert mloop["p50_ms"] < max(0.1, 1.5 * (bare_loop["p50_ms"] or 0.0)), (mloop, bare_loop)
     measured("fuzz", sent=n_sent, by_kind={k: total(k) for k in SHARE}, via_netem={k: sent[("netem", k)] for k in SHARE},
              lost_on_the_way=lost, faults=dict(sum(faults.values(), Counter())),
              skipped_valid_variants=skipped_valid, generate_s=round(t_gen, 1), fuzz_s=round(t_fuzz, 1),
