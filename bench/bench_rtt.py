@@ -14,10 +14,13 @@ two processes:
 * ``nodes``: the real thing: ``teleop master`` and ``teleop slave`` (state at
   1 kHz, commands at 100 Hz); the round trip is the master's own measure,
   ``t_rx - t_sent(cmd_seq) - cmd_age_s`` (protocol §4), from its recording.
-  It includes the slave's wait for its next servo period (0-1 ms: a command
-  is applied at the start of a period), which no ping-pong has;
-  ``nodes_less_servo_wait`` takes each command's measured wait out (from the
-  slave's recording: arrival time to the period that applied it).
+  It includes each loop's wait for its next period (0-1 ms at each end: a
+  command waits in Zenoh's queue until the slave's loop takes it at the start
+  of a period, a state likewise at the master), which no ping-pong has. (Until
+  2026-12-22 a ``nodes_less_servo_wait`` line took the slave's wait out from
+  its recording; since the loops take their messages from Zenoh's queues, the
+  recorded arrival time is the period that took it, so that wait is no longer
+  in any recording.)
 
 Prints one JSON line per measurement and the ratios.
 
@@ -150,23 +153,12 @@ def nodes_rtt(seconds: float, spin_us: float = 250.0) -> tuple[np.ndarray, np.nd
             n.kill()
     log = np.load(rec / "master_log.npz")
     sent_t = log["sent_t"]
-    rx: dict[int, float] = {}
-    applied: dict[int, float] = {}
-    for r in read_recording(wd / "srec" / "slave.mcap"):
-        if r.topic.endswith("/cmd"):
-            rx[r.msg["seq"]] = r.t_s
-        elif r.topic.endswith("/state") and r.msg["cmd_seq"] >= 0 and r.msg["cmd_seq"] not in applied:
-            applied[r.msg["cmd_seq"]] = r.t_s - r.msg["cmd_age_s"]
-    wait = {k: applied[k] - rx[k] for k in rx if k in applied}
-    out, less = [], []
+    out = []
     for r in read_recording(rec / "master.mcap", ["teleop/rtt/state"]):
         k = int(r.msg["cmd_seq"])
         if 0 <= k < len(sent_t) and r.t_s > 1.5:
-            x = r.t_s - sent_t[k] - r.msg["cmd_age_s"]
-            out.append(x)
-            if k in wait:
-                less.append(x - wait[k])
-    return np.asarray(out), np.asarray(less)
+            out.append(r.t_s - sent_t[k] - r.msg["cmd_age_s"])
+    return np.asarray(out)
 
 
 def summary(name: str, x: np.ndarray) -> dict:
@@ -184,16 +176,15 @@ def main() -> None:
     emit({"bench": "rtt", "path": "machine", **machine()})
     bare1 = ping_pong("bare", a.seconds)
     stack = ping_pong("stack", a.seconds)
-    nodes, nodes_less = nodes_rtt(a.seconds, a.spin_us)
+    nodes = nodes_rtt(a.seconds, a.spin_us)
     bare2 = ping_pong("bare", a.seconds)
     bare = np.concatenate([bare1, bare2])
     for name, x in (("bare", bare), ("bare_first", bare1), ("bare_last", bare2), ("stack", stack),
-                    ("nodes", nodes), ("nodes_less_servo_wait", nodes_less)):
+                    ("nodes", nodes)):
         emit(summary(name, x))
     b = float(np.median(bare))
     emit({"bench": "rtt", "path": "ratios", "stack_over_bare_p50": round(float(np.median(stack)) / b, 3),
-          "nodes_over_bare_p50": round(float(np.median(nodes)) / b, 3),
-          "nodes_less_servo_wait_over_bare_p50": round(float(np.median(nodes_less)) / b, 3)})
+          "nodes_over_bare_p50": round(float(np.median(nodes)) / b, 3)})
 
 
 if __name__ == "__main__":

@@ -60,9 +60,11 @@ from master.live_diagnosis import LiveDiagnosis
 from master.series import MASTER_COLUMNS
 from master.vision_worker import VisionWorker
 
-#: samples each key's queue holds inside Zenoh before the sender is held back (``PolledInbox``): states for
-#: 0.128 s at 1 kHz, params 16
+#: ``PolledInbox`` sizes: samples each key's queue holds inside Zenoh between two periods (the loop moves at most
+#: 64 a key a period), and entries its backlog holds (each within ``wire.MAX_PAYLOAD_BYTES``: 410 MB of states,
+#: 164 MB of params at most), the oldest dropped and counted beyond
 STATE_QUEUE, PARAMS_QUEUE = 128, 16
+STATE_BACKLOG, PARAMS_BACKLOG = 100_000, 10_000
 
 @dataclass
 class MasterOptions:
@@ -122,7 +124,8 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
     counts = {"cmd_sent": 0, "state_rx": 0, "params_rx": 0, "model_sent": 0, "slave_restarts": 0}
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
     # oversize payloads are refused uncopied
-    inbox = PolledInbox({"state": STATE_QUEUE, "params": PARAMS_QUEUE}, clock=clock, limits=wire.MAX_PAYLOAD_BYTES)
+    inbox = PolledInbox({"state": STATE_QUEUE, "params": PARAMS_QUEUE}, clock=clock, limits=wire.MAX_PAYLOAD_BYTES,
+                        backlog={"state": STATE_BACKLOG, "params": PARAMS_BACKLOG})
     vm = master.vm
     link = master.link
     t = 0.0
@@ -172,8 +175,6 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         session = stack.enter_context(zenoh.open(conf))
         token = session.liveliness().declare_token(wire.alive_key(robot, "master"))
         stack.callback(token.undeclare)
-        for k in (k_state, k_params):
-            stack.callback(inbox.subscribe(session, k).undeclare)
         if vw is not None:
             stack.callback(session.declare_subscriber(wire.key(robot, "frame"), vw.callback).undeclare)
         slaves = stack.enter_context(LivelinessWatch(session, wire.alive_key(robot, "slave"), clock=clock))
@@ -201,6 +202,10 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         warned_round_trip = False
         slave_seen_gone = False
         encode = wire.encode
+        # subscribed only now, just before the loop that empties the queues (a queue not emptied holds its link
+        # back; past Zenoh's lease, 10 s, the link is closed), and undeclared first when the loop ends
+        for k in (k_state, k_params):
+            stack.callback(inbox.subscribe(session, k).undeclare)
         for t in rt.ticks(loop, stop):
             # ---- the slave's liveliness first, then its messages ----
             for _t, _k, up in slaves.drain():
@@ -295,7 +300,7 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
         "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()}, "inbox_dropped": inbox.dropped,
-        "inbox_full": inbox.full,
+        "inbox_held_back": inbox.held_back,
         "link": {"rtt_s": link.rtt_s, "states": link.states, "states_lost": link.states_lost, "params": link.params,
                  "slave_watchdog": link.slave_watchdog, "state_age_s": link.state_age_s,
                  "unanswerable": link.unanswerable, "max_round_trip_s": opts.max_round_trip_s,

@@ -5,7 +5,7 @@ core) and a HAL back-end (simulated hardware by default, built from the
 same scenario files as ``teleop sim``). One thread owns the hardware and the
 loop; commands and models wait in Zenoh's own queues
 (``common.shell.zenoh_session.PolledInbox``), which the loop empties at the
-start of every period: no Python runs on Zenoh's threads.
+start of every period (no Python callback on Zenoh's threads for them).
 
 Per period (1 kHz, ``common.shell.runtime.PeriodicLoop`` on the monotonic clock; with
 simulated hardware a period the loop wakes up late for is caught up, not
@@ -28,8 +28,8 @@ import contextlib
 import json
 import math
 import multiprocessing as mp
+import threading
 import time
-import zlib
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,76 +48,24 @@ from slave.series import SLAVE_LOG_COLUMNS, WATCHDOG_CODE
 from slave.model_gate import ModelGate
 from slave.servo import SlaveController
 
-#: samples each key's queue holds inside Zenoh before the sender is held back (``PolledInbox``): commands for
-#: 0.256 s at 1 kHz (a backlog netem releases after a cut, 150 commands in the fault tests, fits), models 16
+#: ``PolledInbox`` sizes: samples each key's queue holds inside Zenoh between two periods (the loop moves at most
+#: 64 a key a period), and entries its backlog holds (each within ``wire.MAX_PAYLOAD_BYTES``: 100 MB of commands,
+#: 82 MB of models at most), the oldest dropped and counted beyond
 CMD_QUEUE, MODEL_QUEUE = 256, 16
+CMD_BACKLOG, MODEL_BACKLOG = 100_000, 10_000
 
 
 
-class FrameSlot:
-    """The newest encoded ``frame`` message, in shared memory: the camera process writes, the servo loop reads.
-
-    Neither side ever waits for the other: the writer overwrites the slot (a message the loop had not taken is
-    lost, counted in ``skipped`` from the gap in the slot's count); the reader copies it out and keeps it only if
-    the count did not move meanwhile and its CRC-32 matches (a copy torn by a write in progress is never
-    published, whatever the CPU's memory ordering: ``torn``). Header: [count (odd while a write is in progress),
-    length, crc32].
-    """
-
-    def __init__(self, ctx, capacity: int):
-        self.capacity = int(capacity)
-        self.buf = ctx.RawArray("B", self.capacity)
-        self.head = ctx.RawArray("q", 3)
-        self._mv = None
-        self._last = 0
-        self.torn = 0
-        self.skipped = 0
-
-    def __getstate__(self):  # to the camera process: the shared arrays (a memoryview does not pickle)
-        return {**self.__dict__, "_mv": None}
-
-    def _view(self) -> memoryview:
-        if self._mv is None:
-            self._mv = memoryview(self.buf).cast("B")
-        return self._mv
-
-    def write(self, msg: bytes) -> bool:
-        n = len(msg)
-        if n > self.capacity:
-            return False
-        h = self.head
-        c = h[0]
-        h[0] = c + 1
-        self._view()[:n] = msg
-        h[1], h[2] = n, zlib.crc32(msg)
-        h[0] = c + 2
-        return True
-
-    def take(self) -> bytes | None:
-        """The newest message if it is new and whole, else None."""
-        h = self.head
-        c = h[0]
-        if c == self._last or c & 1:
-            return None
-        n, crc = int(h[1]), int(h[2])
-        data = bytes(self._view()[:n]) if 0 <= n <= self.capacity else b""
-        if h[0] != c or zlib.crc32(data) != crc:
-            self.torn += 1
-            return None
-        self.skipped += max(0, (c - self._last) // 2 - 1)
-        self._last = c
-        return data
-
-
-def _camera_main(slot, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
+def _camera_main(conn, shared, stop, rate_hz: float, seed: int, quality: int, record_path: str | None,
                  topic: str, make_camera=None) -> None:
-    """The camera process: render, encode, put the wire message in ``slot`` (a :class:`FrameSlot`).
+    """The camera process: render, encode, hand the wire message to the slave.
 
     Runs in its own process (own GIL): rendering a 640x480 frame and encoding
     it costs ~2 ms of Python and OpenCV, which in a thread of the servo
     process would delay the 1 kHz loop's wake-ups (measured: 8 % of periods
     missed at 30 fps). ``shared`` holds what the servo loop wrote last
-    (t, x_arm, x_block, rest position, f_s). Recording, if any, goes to its own MCAP file.
+    (t, x_arm, x_block, rest position, f_s); ``conn`` takes encoded ``frame``
+    messages. Recording, if any, goes to its own MCAP file.
     """
     import signal as _signal
 
@@ -136,7 +84,7 @@ def _camera_main(slot, shared, stop, rate_hz: float, seed: int, quality: int, re
             jpeg = encode_jpeg(cam.render_image(t, x_arm, x_block, rest), quality)
             fields = dict(seq=seq, t=t, jpeg=jpeg, width=cam.width, height=cam.height, quality=quality,
                           capture_t=t, x_s=x_arm, f_s=f_s, px_per_m=None)
-            slot.write(wire.encode("frame", **fields))  # a frame too large for the slot is not published
+            conn.send_bytes(wire.encode("frame", **fields))
             if rec is not None:
                 fields.pop("jpeg")
                 fields.pop("px_per_m")
@@ -144,42 +92,46 @@ def _camera_main(slot, shared, stop, rate_hz: float, seed: int, quality: int, re
             seq += 1
             next_t += period
             stop.wait(max(0.0, next_t - time.monotonic()))
+    except (BrokenPipeError, EOFError, OSError):
+        pass  # the slave is gone
     finally:
         if rec is not None:
             rec.close()
 
 
 class _Camera:
-    """The simulated camera in a child process; the loop publishes its frames (:meth:`pump`)."""
+    """The simulated camera in a child process, and the thread that publishes its frames."""
 
     def __init__(self, rate_hz: float, seed: int, record_path: str | None, topic: str, quality: int = 80,
                  make_camera=None):
         ctx = mp.get_context("spawn")  # never fork a process that runs Zenoh threads
         self.shared = ctx.Array("d", 5, lock=False)
         self._stop = ctx.Event()
-        self.slot = FrameSlot(ctx, wire.MAX_PAYLOAD_BYTES["frame"])
+        self._rx, tx = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_camera_main, name="slave-camera", daemon=True,
-                                args=(self.slot, self.shared, self._stop, rate_hz, seed, quality, record_path,
-                                      topic, make_camera))
+                                args=(tx, self.shared, self._stop, rate_hz, seed, quality, record_path, topic,
+                                      make_camera))
         self.proc.start()
+        tx.close()
         self.sent = 0
-        self._pub = None
+        self._thread: threading.Thread | None = None
 
     def publish_with(self, pub) -> None:
-        self._pub = pub
+        def pump():
+            rx = self._rx
+            while True:
+                try:
+                    payload = rx.recv_bytes()  # blocks without the GIL
+                except (EOFError, OSError):
+                    return
+                try:
+                    pub.put(payload)
+                except Exception:  # pragma: no cover - session closing
+                    return
+                self.sent += 1
 
-    def pump(self) -> None:
-        """Publish the camera's newest frame if it has one (the loop calls it every period).
-
-        In the loop's own period, not in a thread of its own: a thread that takes the GIL to publish may hold
-        it at the loop's deadline (issue 15). Nothing new: two reads of shared memory; a new 640x480 JPEG: its
-        copy, its CRC and Zenoh's put, in the period's work."""
-        if self._pub is None:
-            return
-        msg = self.slot.take()
-        if msg is not None:
-            self._pub.put(msg)
-            self.sent += 1
+        self._thread = threading.Thread(target=pump, daemon=True, name="frames")
+        self._thread.start()
 
     def __enter__(self) -> "_Camera":
         return self
@@ -193,6 +145,9 @@ class _Camera:
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(timeout=2.0)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._rx.close()
 
 
 @dataclass
@@ -241,7 +196,8 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
     k_cmd, k_model, k_state, k_params = (wire.key(robot, c) for c in ("cmd", "model", "state", "params"))
     model_gate = ModelGate()  # model changes: at most one a second (slave.model_gate)
     # oversize payloads are refused uncopied
-    inbox = PolledInbox({"cmd": CMD_QUEUE, "model": MODEL_QUEUE}, clock=clock, limits=wire.MAX_PAYLOAD_BYTES)
+    inbox = PolledInbox({"cmd": CMD_QUEUE, "model": MODEL_QUEUE}, clock=clock, limits=wire.MAX_PAYLOAD_BYTES,
+                        backlog={"cmd": CMD_BACKLOG, "model": MODEL_BACKLOG})
     state_period = 1.0 / opts.state_rate_hz
     truth_sample = view.truth_sample if view is not None else None
     scene_sample = view.scene_sample if view is not None else None
@@ -254,8 +210,6 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         session = stack.enter_context(zenoh.open(conf))
         token = session.liveliness().declare_token(wire.alive_key(robot, "slave"))
         stack.callback(token.undeclare)
-        for k in (k_cmd, k_model):
-            stack.callback(inbox.subscribe(session, k).undeclare)
         masters = stack.enter_context(LivelinessWatch(session, wire.alive_key(robot, "master"), clock=clock))
         stack.callback(lambda: [rt.log(f"slave {robot}: {line}") for line in rejects.flush()])
         pub_state = publisher(session, k_state, channel="state")
@@ -282,6 +236,10 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         who = f"slave {robot}"
         encode = wire.encode
         t = 0.0
+        # subscribed only now, just before the loop that empties the queues (a queue not emptied holds its link
+        # back; past Zenoh's lease, 10 s, the link is closed), and undeclared first when the loop ends
+        for k in (k_cmd, k_model):
+            stack.callback(inbox.subscribe(session, k).undeclare)
         for t in rt.ticks(loop, stop):
             # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
             for _t, _k, up in masters.drain():
@@ -356,7 +314,6 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
             if frames is not None:
                 sh = frames.shared
                 sh[0], (sh[1], sh[2], sh[3]), sh[4] = t, scene_sample(), slave.f
-                frames.pump()
             if t >= next_status_t:
                 next_status_t += opts.status_every_s
                 rt.log(_status(robot, t, slave, counts, state_seq, rejects, loop.window_summary()))
@@ -364,7 +321,6 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                 break
     if frames is not None:
         counts["frames_sent"] = frames.sent
-        counts["frames_skipped"], counts["frames_torn"] = frames.slot.skipped, frames.slot.torn
     counts["states_sent"], counts["params_sent"] = state_seq, params_seq
     final = slave.final_params()
     final_by_name = {n: v for n, v in zip(slave.model.param_names, final["theta"])}
@@ -374,7 +330,7 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         "loop": loop.summary(), "realtime": realtime.finish(rt_report, loop), "cpu_s": rt.cpu_seconds(),
         "counts": counts,
         "rejected": {"total": rejects.total, "by_fault": rejects.by_fault()},
-        "inbox_dropped": inbox.dropped, "inbox_full": inbox.full, "watchdog_trips": slave.watchdog_trips,
+        "inbox_dropped": inbox.dropped, "inbox_held_back": inbox.held_back, "watchdog_trips": slave.watchdog_trips,
         "stale_commands": slave.stale_commands,
         "late_commands": slave.late_commands,
         "transit_rebases": slave.transit_rebases,

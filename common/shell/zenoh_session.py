@@ -25,9 +25,10 @@ Imperative shell. Three things live here (the flags that feed :func:`make_config
   one, so a flood of messages (valid or not) spreads over several periods
   instead of stalling one: a 1 kHz loop keeps its period.
 * :class:`PolledInbox`: the slave's and the master's 1 kHz loops take their
-  samples from Zenoh's own queues instead (no Python on Zenoh's threads, so
-  no Zenoh thread holds the GIL at the loop's deadline; back-pressure instead
-  of drops); netem, which waits for arrivals, keeps :class:`Inbox`.
+  samples from Zenoh's own queues instead, every period, into bounded
+  backlogs that drop and count as :class:`Inbox` does (no Python callback on
+  Zenoh's threads for those keys, so none holds the GIL at the loop's
+  deadline); netem, which waits for arrivals, keeps :class:`Inbox`.
 * :class:`LivelinessWatch`: watches liveliness tokens and reports appear/disappear
   events through an inbox in the same way.
 """
@@ -287,85 +288,109 @@ def publisher(session: zenoh.Session, key_expr: str, *, channel: str, block: boo
 
 
 class PolledInbox:
-    """Zenoh's own bounded queue per key, emptied by the node's loop: no Python runs on Zenoh's threads.
+    """Zenoh's own queue per key, emptied by the node's loop: no Python runs on Zenoh's threads for these keys.
 
     What the 1 kHz loops of the slave and the master use (issue 15). An :class:`Inbox` callback runs on a Zenoh
     thread and needs the GIL; under ``--realtime`` with every core busy, such a thread that took the GIL while
     the loop slept is kept off the cores by other real-time loops, and the loop waits for it at its deadline
-    (priority inversion through the GIL). Here each key has a ``zenoh.handlers.FifoChannel`` filled by Zenoh in
-    Rust, and :meth:`drain` takes its samples with ``try_recv()`` (0.14 µs when empty) in the loop's period.
-    Measured (``bench/bench_loops.py --load 2 --repeat 5``, 2-core VM, docs/performance.md): with ``--realtime``
-    and 100 Hz state both nodes' p99 within 1.25x of the real-time bare loop's in 5 of 5 runs (2-3 of 5 with
-    callbacks).
+    (priority inversion through the GIL). Here each key has a ``zenoh.handlers.FifoChannel`` of ``capacity``
+    samples that Zenoh fills in Rust. Every :meth:`drain` (once a period) first *moves* what Zenoh holds into a
+    bounded Python backlog per key (``try_recv()``: 0.14 µs when empty; the length checked, the bytes copied),
+    at most ``move_max`` samples a key, then hands the backlog out under ``budget_s``, one sample of each key in
+    turn (a flood on one key does not starve another).
 
-    Against :class:`Inbox`:
-
-    * ``t_rx`` is when the loop took the sample (the period it is acted on), not when Zenoh delivered it: at
-      most one period plus the drain later;
-    * order is kept per key; keys are emptied in the order they were subscribed (the slave's commands before its
-      models), all under one ``budget_s`` per drain (the first sample always);
-    * nothing is dropped: a full queue (``capacity``) holds Zenoh's receiving task back until the loop takes
-      from it (back-pressure to the sender: a publisher with congestion control *block* waits, one with *drop*
-      drops at its end), so every sample that arrives is taken, counted and refused or used in turn;
-      ``full`` counts the drains that found a queue full. A held-back receiving task holds back everything
-      else that link carries too (other keys, liveliness), and a peer's *blocking* puts on it wait;
-    * memory: at most ``capacity`` samples per key wait inside Zenoh, each as large as Zenoh delivers it (see
-      ``MAX_MESSAGE_BYTES``); a payload over its channel's limit in ``limits`` is not copied out (an
-      :class:`Oversize` stands for it, as in :class:`Inbox`), so a running loop frees such a sample as fast as it
-      takes it.
+    * Nothing is lost uncounted: a full backlog drops its oldest entry and counts it (``dropped``, as
+      :class:`Inbox`); a payload over its channel's limit in ``limits`` is not copied, an :class:`Oversize`
+      stands for it. Zenoh's queue is emptied every period, so it holds its receiving task back (back-pressure to
+      the sender, everything else on that link waits too) only when more than ``move_max`` samples of a key
+      arrive in one period or the loop stands still: ``held_back`` counts the moves that stopped on
+      ``move_max`` with Zenoh's queue perhaps not empty. A link held back for longer than Zenoh's lease (10 s)
+      is closed by Zenoh: subscribe just before the loop starts and undeclare as soon as it ends.
+    * ``t_rx`` is the period the loop moved the sample in (when it can act on it), not when Zenoh delivered it.
+    * Memory: Zenoh's queues hold at most ``capacity`` samples a key (each as large as Zenoh delivers, see
+      ``MAX_MESSAGE_BYTES``); the backlogs at most ``backlog`` payloads a key, each within its channel's limit.
     """
 
-    def __init__(self, capacity: dict[str, int], *, clock=None, limits=None, budget_s: float = 0.0004):
+    def __init__(self, capacity: dict[str, int], *, clock=None, limits=None, budget_s: float = 0.0004,
+                 backlog: dict[str, int] | None = None, move_max: int = 64):
         self.capacity = {str(k): int(v) for k, v in capacity.items()}  # {channel (a key's last segment): samples}
         if not self.capacity or min(self.capacity.values()) < 1:
             raise ValueError(f"capacity must give each channel >= 1 sample, got {capacity!r}")
+        self.backlog = {c: int((backlog or {}).get(c, 100_000)) for c in self.capacity}
+        if min(self.backlog.values()) < 1:
+            raise ValueError(f"backlog must give each channel >= 1 entry, got {backlog!r}")
+        self.move_max = int(move_max)
+        if self.move_max < 1:
+            raise ValueError(f"move_max must be >= 1, got {move_max!r}")
         self.clock = clock or time.monotonic
         self.limits = dict(limits) if limits else None
         self.budget_s = float(budget_s)
-        self.subs: list[tuple[str, int, object]] = []  # (key, capacity, subscriber)
+        self._keys: list[tuple[str, str, object, deque]] = []  # (key, channel, subscriber, backlog)
         self.received = 0
         self.oversize = 0
-        self.budget_hits = 0  # drains that stopped on the budget with samples perhaps left
-        self.full = 0  # drains that found a key's queue full (its sender was held back)
-        self.dropped = 0  # never: a full queue holds Zenoh back instead (the counter :class:`Inbox` has)
+        self.dropped = 0      # backlog entries pushed out by newer ones, counted
+        self.held_back = 0    # moves that stopped on move_max (Zenoh's queue perhaps not empty)
+        self.budget_hits = 0  # drains that stopped on the budget with entries left
 
     def subscribe(self, session: zenoh.Session, key: str):
         """``declare_subscriber`` for ``key`` with its queue; returns the subscriber (undeclare it when done)."""
         channel = key.rsplit("/", 1)[-1]
         if channel not in self.capacity:
             raise ValueError(f"no capacity for channel {channel!r} (key {key!r})")
-        n = self.capacity[channel]
-        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(n))
-        self.subs.append((key, n, sub))
+        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity[channel]))
+        self._keys.append((key, channel, sub, deque()))
         return sub
 
-    def drain(self, limit: int = 10_000):
-        """Yield ``(t_rx, key, payload bytes | Oversize)``: each key's samples oldest first, at most ``limit`` in
-        all and, after the first, only while ``budget_s`` (the caller's work on each included) lasts."""
-        perf = time.perf_counter
-        end = perf() + self.budget_s if self.budget_s > 0 else None
+    def _move(self) -> None:
+        t = self.clock()
         limits = self.limits
-        i = 0
-        for key, cap, sub in self.subs:
-            channel = key.rsplit("/", 1)[-1]
-            taken = 0
-            while i < limit:
-                if end is not None and i and perf() > end:
-                    self.budget_hits += 1
-                    return
+        for key, channel, sub, q in self._keys:
+            cap = self.backlog[channel]
+            lim = limits.get(channel) if limits is not None else None
+            for _ in range(self.move_max):
                 sample = sub.try_recv()
                 if sample is None:
                     break
-                i += 1
-                taken += 1
-                if taken == cap:
-                    self.full += 1
-                self.received += 1
                 payload = sample.payload
-                if limits is not None:
-                    n = len(payload)  # ZBytes.__len__: no copy
-                    if n > limits.get(channel, n):
-                        self.oversize += 1
-                        yield self.clock(), key, Oversize(n)
-                        continue
-                yield self.clock(), key, payload.to_bytes()
+                n = len(payload)  # ZBytes.__len__: no copy
+                if lim is not None and n > lim:
+                    item = (t, key, Oversize(n))
+                    self.oversize += 1
+                else:
+                    item = (t, key, payload.to_bytes())
+                if len(q) >= cap:
+                    q.popleft()
+                    self.dropped += 1
+                q.append(item)
+                self.received += 1
+            else:
+                self.held_back += 1
+
+    def drain(self, limit: int = 10_000):
+        """Move what Zenoh holds, then yield ``(t_rx, key, payload bytes | Oversize)``: each key's oldest first,
+        the keys in turn, at most ``limit`` in all and, after the first, only while ``budget_s`` (the caller's
+        work on each included) lasts."""
+        self._move()
+        perf = time.perf_counter
+        end = perf() + self.budget_s if self.budget_s > 0 else None
+        queues = [q for _k, _c, _s, q in self._keys]
+        i = 0
+        while i < limit:
+            served = False
+            for q in queues:
+                if not q:
+                    continue
+                if end is not None and i and perf() > end:
+                    self.budget_hits += 1
+                    return
+                served = True
+                i += 1
+                yield q.popleft()
+                if i >= limit:
+                    return
+            if not served:
+                return
+
+    def __len__(self) -> int:
+        """Entries in the backlogs (not counting what Zenoh's queues hold)."""
+        return sum(len(q) for _k, _c, _s, q in self._keys)
