@@ -363,28 +363,70 @@ class BatchSSE:
         return np.concatenate(out)
 
 
+COARSE_MIN_POINTS = 11   # a 1-D grid this long or longer is first looked at every COARSE_STRIDE-th point
+COARSE_STRIDE = 3
+
+
+def coarse_argmin(values_at, n: int, stride: int = COARSE_STRIDE) -> int:
+    """``argmin`` of ``values_at(all n indices)``, from fewer of them: every ``stride``-th index (and the last),
+    then every index between the two around the coarse minimum (between it and its one neighbour at an end of
+    the grid). That is the full grid's argmin wherever the curve has one minimum (falls, then rises, or only
+    falls or rises): a point lower than the coarse minimum lies next to it. Where the coarse curve is not like
+    that (a second local minimum, flat, not finite), the rest of the grid is evaluated too.
+    ``values_at(idx) -> values[idx]``."""
+    ci = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    vals = np.full(n, np.nan)
+    vals[ci] = values_at(ci)
+    cv = vals[ci]
+    ic = int(np.argmin(cv))
+    inner = cv[1:-1]
+    local = int(np.sum((inner < cv[:-2]) & (inner <= cv[2:]))) + int(cv[0] < cv[1]) + int(cv[-1] < cv[-2])
+    flat = not (cv.max() - cv.min() > 1e-12 * abs(cv.max()))
+    done = np.zeros(n, bool)
+    done[ci] = True
+    if local == 1 and not flat and len(ci) >= 3 and np.all(np.isfinite(cv)):
+        win = np.arange(ci[ic - 1] + 1 if ic > 0 else 0, ci[ic + 1] if ic < len(ci) - 1 else n)
+        win = win[~done[win]]
+        if len(win):
+            vals[win] = values_at(win)
+            done[win] = True
+        if np.all(np.isfinite(vals[win])):
+            j = np.flatnonzero(done)
+            return int(j[np.argmin(vals[j])])
+    rest = np.flatnonzero(~done)
+    if len(rest):
+        vals[rest] = values_at(rest)
+    return int(np.argmin(vals))
+
+
 def grid_search(eng: Engine, evaluate, grids, refine_steps=7):
     """Minimise training SSE over a product grid, per fold and for all data.
 
     ``evaluate(point) -> array(K+1)`` of training SSEs (folds, then all data);
     a :class:`BatchSSE` evaluates the whole grid at once. Coarse grid → fine
     grid around the all-data minimum → per-fold argmin and parabolic
-    refinement along each axis. Returns a list of K+1 points.
+    refinement along each axis. Returns a list of K+1 points. Only the all-data
+    minimum is read of the coarse grid: a long 1-D one is searched with
+    :func:`coarse_argmin` (fewer points, the same minimum); a point is evaluated once.
     """
     dims = len(grids)
+    seen: dict = {}   # point -> its SSEs: the fine grid's ends (and middle) are coarse points
 
     def run(gs):
         shape = tuple(len(g) for g in gs)
         pts = [tuple(g[i] for g, i in zip(gs, ii)) for ii in np.ndindex(*shape)]
-        if isinstance(evaluate, BatchSSE):
-            return evaluate.many(pts).reshape(shape + (eng.K + 1,))
-        vals = np.empty(shape + (eng.K + 1,))
-        for ii, pt in zip(np.ndindex(*shape), pts):
-            vals[ii] = evaluate(pt)
-        return vals
+        todo = list(dict.fromkeys(p for p in pts if p not in seen))
+        if todo:
+            vals = evaluate.many(todo) if isinstance(evaluate, BatchSSE) else [evaluate(pt) for pt in todo]
+            seen.update(zip(todo, vals))
+        return np.stack([seen[pt] for pt in pts]).reshape(shape + (eng.K + 1,))
 
-    coarse = run(grids)
-    best = np.unravel_index(np.argmin(coarse[..., -1]), coarse.shape[:-1])
+    if dims == 1 and len(grids[0]) >= COARSE_MIN_POINTS:
+        g0 = np.asarray(grids[0])
+        best = (coarse_argmin(lambda idx: run([g0[idx]])[..., -1], len(g0)),)
+    else:
+        coarse = run(grids)
+        best = np.unravel_index(np.argmin(coarse[..., -1]), coarse.shape[:-1])
     fine = []
     for d in range(dims):
         g = grids[d]

@@ -18,7 +18,7 @@ import numpy as np
 from common import terms as T
 
 from .effects import EFFECTS, effect_for_name, effect_for_spec
-from .engine import BatchSSE, Engine, as_episode_array, grid_search, rms_of, soft_contact
+from .engine import COARSE_STRIDE, BatchSSE, Engine, as_episode_array, grid_search, rms_of, soft_contact
 from .records import DELAY_PLAUSIBLE_S, DELAY_RANGE_S, FREE, HC_N_RANGE, PHASE_LABELS, PHASES, Candidate, Fit, ModelState, Prepared
 
 __all__ = ["Search", "fit_key", "state_key"]
@@ -340,11 +340,15 @@ class Search:
             xe, xd, xdd = e.state_arrays(st_r, where=sub)
             theta = self.fit_sub(terms, xe, xd, xdd, y)
             grid = np.linspace(-half, half, 25)
-            sse = np.empty((len(grid), n_ep))
             A = e.columns(terms, xe, xd, xdd)
-            for j, g in enumerate(grid):
-                pred = e.columns_at_depth(terms, A, xe + g, xd, xdd) @ theta
-                sse[j] = np.bincount(ep, weights=(y - pred) ** 2, minlength=n_ep)
+
+            def sse_at(j, rows=slice(None)):   # each episode's SSE at grid index j[i] of episode i (on rows)
+                At = A if isinstance(rows, slice) else A[rows]
+                pred = e.columns_at_depth(terms, At, xe[rows] + grid[j][ep[rows]], xd[rows], xdd[rows]) @ theta
+                return np.bincount(ep[rows], weights=(y[rows] - pred) ** 2, minlength=n_ep)
+
+            by_rows = not any(t.context for t in terms)   # a context term's columns need every sample
+            sse = self.episode_grid(sse_at, len(grid), cnt >= 10, ep if by_rows else None)
             jb = np.argmin(sse, axis=0)
             h = grid[1] - grid[0]
             inner = (jb > 0) & (jb < len(grid) - 1)
@@ -358,6 +362,52 @@ class Search:
             shift = shift + delta
             half = max(2.5 * h, 1e-9)
         return shift
+
+    @staticmethod
+    def episode_grid(sse_at, n, care, ep=None, stride=COARSE_STRIDE):
+        """Per-episode SSEs (n, n_ep) over a grid of n offsets, as far as each episode's argmin and its two
+        neighbours need (the other entries +inf; 0 for an episode not in ``care``, whose argmin is not used):
+        :func:`~common.diagnosis.engine.coarse_argmin` for every episode at once. ``sse_at(j, rows)``: every
+        episode's SSE at grid index j[i] of episode i, on the samples ``rows`` (``ep``: each sample's episode;
+        None: all samples always). An episode whose coarse curve has one local minimum (inside or at an end)
+        gets the points between its coarse neighbours (its one neighbour at an end; one pass per offset); the
+        others the whole grid (on their samples)."""
+        n_ep = len(care)
+        ci = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+        sse = np.zeros((n, n_ep))
+        done = np.zeros((n, n_ep), bool)
+        for j in ci:
+            sse[j] = sse_at(np.full(n_ep, j))
+        done[ci] = True
+        if not care.any():   # no argmin is used
+            return sse
+        cv = sse[ci]
+        ic = np.argmin(cv, axis=0)
+        inner = cv[1:-1]
+        local = np.sum((inner < cv[:-2]) & (inner <= cv[2:]), axis=0) + (cv[0] < cv[1]) + (cv[-1] < cv[-2])
+        flat = ~(cv.max(0) - cv.min(0) > 1e-12 * np.abs(cv.max(0)))
+        good = care & (local == 1) & ~flat & np.all(np.isfinite(cv), axis=0) & (len(ci) >= 3)
+        lo = np.where(good & (ic > 0), ci[np.clip(ic - 1, 0, len(ci) - 1)], -1)
+        hi = np.where(good, np.where(ic < len(ci) - 1, ci[np.clip(ic + 1, 0, len(ci) - 1)], n), 0)
+        cols = np.arange(n_ep)
+        for r in range(1, int(np.max(hi - lo, initial=0))):
+            j = np.minimum(lo + r, n - 1)
+            new = good & (j < hi) & ~done[j, cols]
+            if new.any():
+                v = sse_at(j)
+                sse[j[new], cols[new]] = v[new]
+                done[j[new], cols[new]] = True
+        good &= np.all(np.isfinite(np.where(done, sse, 0.0)), axis=0)
+        rest = care & ~good
+        if rest.any():
+            rows = slice(None) if ep is None or rest.all() else np.flatnonzero(rest[ep])
+            for j in np.flatnonzero(~done[:, rest].all(axis=1)):
+                v = sse_at(np.full(n_ep, j), rows)
+                sse[j, rest] = v[rest]
+                done[j, rest] = True
+        sse[~done] = np.inf
+        sse[:, ~care] = np.where(done[:, ~care], sse[:, ~care], 0.0)
+        return sse
 
     @staticmethod
     def hc(n):

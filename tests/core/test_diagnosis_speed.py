@@ -7,7 +7,8 @@ import pytest
 
 from common import diagnosis as D
 from common import terms as T
-from common.diagnosis.engine import BatchSSE, Engine, interp_many
+from common.diagnosis import engine as E
+from common.diagnosis.engine import BatchSSE, Engine, coarse_argmin, interp_many
 from common.diagnosis.search import Search
 from tests.helpers import csvgen
 
@@ -106,3 +107,80 @@ def test_a_shared_search_gives_each_step_the_fresh_answer():
     assert add, "the record's chain adds something (else the steps share nothing)"
     with pytest.raises(ValueError, match="another record"):
         D.diagnose(D.prepare(rec.t, rec.x, rec.f), search=search)
+
+
+def _counted(values):
+    calls = []
+
+    def at(idx):
+        idx = np.asarray(idx)
+        calls.extend(idx.tolist())
+        return values[idx]
+    return at, calls
+
+
+def test_coarse_argmin_is_the_full_argmin_with_fewer_points():
+    """Every 3rd point, then the points next to the coarse minimum: the full grid's argmin for a curve with one
+    minimum (inside, at either end, between two coarse points); the whole grid where the coarse curve has two."""
+    g = np.linspace(-1.0, 1.0, 61)
+    for c in (-0.63, -0.6, 0.017, 0.55, -1.3, 1.2, 1.0, -1.0):
+        v = (g - c) ** 2 + 0.1 * np.abs(g - c)
+        at, calls = _counted(v)
+        assert coarse_argmin(at, len(g)) == int(np.argmin(v))
+        assert len(calls) < 30 and len(set(calls)) == len(calls)
+    v = 1.0 - np.exp(-((g - 0.6) / 0.5) ** 2)          # a wide valley, and a narrow deeper dip between coarse points
+    v2 = v.copy()
+    v2[10] = -1.0                                        # index 10 is not a coarse point (0, 3, 6, 9, 12, ...)
+    v2[9] += 0.05                                        # and makes the coarse curve bend twice
+    for w in (v, v2):
+        at, calls = _counted(w)
+        assert coarse_argmin(at, len(g)) == int(np.argmin(w))
+    at, calls = _counted(np.ones(len(g)))                 # flat: the whole grid, the first point
+    assert coarse_argmin(at, len(g)) == 0 and sorted(calls) == list(range(len(g)))
+
+
+def test_episode_grid_is_the_full_grid_where_read():
+    """Per-episode argmins (and their neighbours, for the parabola) as on the full grid; an episode whose coarse
+    curve bends twice gets the whole grid, on its own samples."""
+    rng = np.random.default_rng(5)
+    n, n_ep = 25, 7
+    full = np.stack([(np.arange(n) - c) ** 2 for c in rng.uniform(-3, 27, n_ep)], 1)   # minima inside, at ends
+    full[:, 3] = np.cos(np.arange(n) * 0.9)              # several minima
+    care = np.ones(n_ep, bool)
+    care[5] = False
+    ep = np.repeat(np.arange(n_ep), 4)
+    passes = []
+
+    def sse_at(j, rows=slice(None)):
+        passes.append(len(ep[rows]))
+        out = np.full(n_ep, np.nan)
+        e = np.unique(ep[rows])
+        out[e] = full[j[e], e]
+        return out
+
+    got = Search.episode_grid(sse_at, n, care, ep)
+    jb = np.argmin(got, axis=0)
+    for i in np.flatnonzero(care):
+        j = int(np.argmin(full[:, i]))
+        assert jb[i] == j
+        for k in (j - 1, j, j + 1):
+            if 0 <= k < n:
+                assert got[k, i] == full[k, i]
+    assert np.array_equal(got[:, 3], full[:, 3])
+    assert passes.count(len(ep)) < 15 and passes.count(4) == n - 9   # episode 3's rest of the grid on its 4 samples
+
+
+def test_grid_search_finds_the_full_grids_point():
+    """The delay search (61 points) with the coarse look and evaluated once per point: the per-fold and all-data
+    delays of the plain full-grid search."""
+    rec = csvgen.generate(["force_delay"], seed=4, duration_s=12.0)
+    s = Search(D.prepare(rec.t, rec.x, rec.f), 5, None)
+    terms = list(T.Model(["mass", "damping", "stiffness"]).terms)
+    got = s.delay_search(terms, D.ModelState(["mass", "damping", "stiffness"]))
+    old = E.COARSE_MIN_POINTS
+    try:
+        E.COARSE_MIN_POINTS = 10 ** 9
+        want = s.delay_search(terms, D.ModelState(["mass", "damping", "stiffness"]))
+    finally:
+        E.COARSE_MIN_POINTS = old
+    assert got == want
