@@ -38,6 +38,8 @@ __all__ = [
     "available_terms",
     "BASE_TERMS",
     "format_value",
+    "smooth_sign",
+    "stribeck_decay",
 ]
 
 # A regressor function maps arrays (x, xd, xdd) to an array of shape (len, k)
@@ -374,11 +376,21 @@ def _coulomb(v_s: float = 0.002) -> Term:
     return Term(
         name="coulomb", params=("coulomb",), units=("N",), symbols=(f"tanh(ẋ/{v_s:g})",),
         meaning="dry (Coulomb) friction of the object, opposing motion; shows at velocity reversals",
-        regressor=lambda x, xd, xdd: np.tanh(xd / v_s),
+        regressor=lambda x, xd, xdd: smooth_sign(xd, v_s),
         scalar=lambda x, xd, xdd: (math.tanh(xd / v_s),),
         bounds=((0.0, INF),), spec=_spec("coulomb", v_s=v_s) if v_s != 0.002 else "coulomb", args={"v_s": v_s},
         depth_free=True,
     )
+
+
+def smooth_sign(xd, v):
+    """tanh(ẋ/v): a sign smoothed over speeds ≲ v (the reversal of coulomb and stribeck)."""
+    return np.tanh(xd / v)
+
+
+def stribeck_decay(xd, v_s):
+    """exp(-(ẋ/v_s)²): how stribeck's extra static friction fades with speed."""
+    return np.exp(-(xd / v_s) ** 2)
 
 
 @register("stribeck")
@@ -391,7 +403,7 @@ def _stribeck(v_s: float = 0.01, v_c: float = 0.002) -> Term:
     return Term(
         name="stribeck", params=("stribeck",), units=("N",), symbols=(f"exp(-(ẋ/{v_s:g})²)·tanh(ẋ/{v_c:g})",),
         meaning="static friction above the Coulomb level that fades with speed (Stribeck effect)",
-        regressor=lambda x, xd, xdd: np.exp(-(xd / v_s) ** 2) * np.tanh(xd / v_c),
+        regressor=lambda x, xd, xdd: stribeck_decay(xd, v_s) * smooth_sign(xd, v_c),
         scalar=lambda x, xd, xdd: (math.exp(-(xd / v_s) ** 2) * math.tanh(xd / v_c),),
         bounds=((0.0, INF),), spec=_spec("stribeck", v_s=v_s, v_c=v_c) if (v_s, v_c) != (0.01, 0.002) else "stribeck",
         args={"v_s": v_s, "v_c": v_c}, depth_free=True,

@@ -239,6 +239,9 @@ class Shaped(Effect):
     kind = "shaped"
     retune_order = 0.5
     GRIDS = {"coulomb": {"v_s": (2.5e-4, 1.6e-2, 7)}, "stribeck": {"v_s": (2e-3, 6.4e-2, 6), "v_c": (2.5e-4, 8e-3, 6)}}
+    # a shape whose column is a product of one factor per parameter (as its term computes it): on a 2-D grid
+    # each factor once per value, not once per point
+    FACTORS = {"stribeck": {"v_s": T.stribeck_decay, "v_c": T.smooth_sign}}
 
     def claims_name(self, name):
         return name in self.GRIDS
@@ -267,8 +270,20 @@ class Shaped(Effect):
 
         A0 = e.columns(kept, xe, xd, xdd)   # the kept terms do not depend on the shape
 
+        factors = self.FACTORS.get(name)
+        kept_factors: dict = {}
+
         def columns_at(pt):
-            return e.columns([self._term(name, keys, pt)], xe, xd, xdd)
+            term = self._term(name, keys, pt)
+            if factors is None:
+                return e.columns([term], xe, xd, xdd)
+            col = None
+            for k in keys:
+                v = term.args[k]
+                if (k, v) not in kept_factors:
+                    kept_factors[(k, v)] = factors[k](xd, v)
+                col = kept_factors[(k, v)] if col is None else col * kept_factors[(k, v)]
+            return col[:, None]
 
         return keys, grid_search(e, BatchSSE(e, columns_at, e.y[e.sub], e.sub_slices, fixed=A0), grids)
 

@@ -8,6 +8,7 @@ import pytest
 from common import diagnosis as D
 from common import terms as T
 from common.diagnosis import engine as E
+from common.diagnosis.effects import Shaped
 from common.diagnosis.engine import BatchSSE, Engine, coarse_argmin, interp_many
 from common.diagnosis.search import Search
 from tests.helpers import csvgen
@@ -184,3 +185,15 @@ def test_grid_search_finds_the_full_grids_point():
     finally:
         E.COARSE_MIN_POINTS = old
     assert got == want
+
+
+def test_stribeck_shape_search_with_its_factors_kept_is_the_plain_search(monkeypatch):
+    """The 2-D stribeck grid computes exp(-(ẋ/v_s)²) and tanh(ẋ/v_c) once per value: the same points as the term's
+    own columns at every grid point."""
+    rec = csvgen.generate(["coulomb"], seed=3, duration_s=12.0)
+    s = Search(D.prepare(rec.t, rec.x, rec.f), 5, None)
+    terms = list(T.Model(["mass", "damping", "stiffness"]).terms)
+    st = D.ModelState(["mass", "damping", "stiffness"])
+    got = Shaped().search(s, "stribeck", terms, st)
+    monkeypatch.setattr(Shaped, "FACTORS", {})
+    assert Shaped().search(s, "stribeck", terms, st) == got
