@@ -193,6 +193,11 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         pub_model = publisher(session, k_model, channel="model")
         rt.log(f"master {robot}: running, scenario {opts.scenario}, correction {opts.correction}, commands "
                f"{opts.cmd_rate_hz:g} Hz, zenoh {describe(conf)}")
+        # subscribed only now, just before the loop that empties the queues starts (a queue not emptied holds
+        # its link back; past Zenoh's lease, 10 s, the link is closed), before the real-time set-up (which
+        # promotes Zenoh's threads as they are then); undeclared first when the loop ends
+        for k in (k_state, k_params):
+            stack.callback(inbox.subscribe(session, k).undeclare)
         rt.prepare_process()
         rt_report = realtime.start(opts.realtime, loop, f"master {robot}", rt.log)
         f_felt = 0.0
@@ -202,10 +207,6 @@ def serve(master: MasterController, operator, conf: zenoh.Config, opts: MasterOp
         warned_round_trip = False
         slave_seen_gone = False
         encode = wire.encode
-        # subscribed only now, just before the loop that empties the queues (a queue not emptied holds its link
-        # back; past Zenoh's lease, 10 s, the link is closed), and undeclared first when the loop ends
-        for k in (k_state, k_params):
-            stack.callback(inbox.subscribe(session, k).undeclare)
         for t in rt.ticks(loop, stop):
             # ---- the slave's liveliness first, then its messages ----
             for _t, _k, up in slaves.drain():

@@ -227,6 +227,11 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         hw.activate()
         rt.log(f"slave {robot}: running, scenario {opts.scenario}, state {opts.state_rate_hz:g} Hz, watchdog "
                f"{opts.watchdog_s * 1e3:g} ms, zenoh {describe(conf)}")
+        # subscribed only now, just before the loop that empties the queues starts (a queue not emptied holds
+        # its link back; past Zenoh's lease, 10 s, the link is closed), before the real-time set-up (which
+        # promotes Zenoh's threads as they are then); undeclared first when the loop ends
+        for k in (k_cmd, k_model):
+            stack.callback(inbox.subscribe(session, k).undeclare)
         rt.prepare_process()
         rt_report = realtime.start(opts.realtime, loop, f"slave {robot}", rt.log)
         state_seq = params_seq = 0
@@ -236,10 +241,6 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         who = f"slave {robot}"
         encode = wire.encode
         t = 0.0
-        # subscribed only now, just before the loop that empties the queues (a queue not emptied holds its link
-        # back; past Zenoh's lease, 10 s, the link is closed), and undeclared first when the loop ends
-        for k in (k_cmd, k_model):
-            stack.callback(inbox.subscribe(session, k).undeclare)
         for t in rt.ticks(loop, stop):
             # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
             for _t, _k, up in masters.drain():

@@ -302,9 +302,9 @@ class PolledInbox:
     * Nothing is lost uncounted: a full backlog drops its oldest entry and counts it (``dropped``, as
       :class:`Inbox`); a payload over its channel's limit in ``limits`` is not copied, an :class:`Oversize`
       stands for it. Zenoh's queue is emptied every period, so it holds its receiving task back (back-pressure to
-      the sender, everything else on that link waits too) only when more than ``move_max`` samples of a key
-      arrive in one period or the loop stands still: ``held_back`` counts the moves that stopped on
-      ``move_max`` with Zenoh's queue perhaps not empty. A link held back for longer than Zenoh's lease (10 s)
+      the sender, everything else on that link waits too) only when more than ``capacity`` (or ``move_max``)
+      samples of a key arrive in one period or the loop stands still: ``held_back`` counts the moves that
+      took a whole queue's worth (it was full) or stopped on ``move_max``. A link held back for longer than Zenoh's lease (10 s)
       is closed by Zenoh: subscribe just before the loop starts and undeclare as soon as it ends.
     * ``t_rx`` is the period the loop moved the sample in (when it can act on it), not when Zenoh delivered it.
     * Memory: Zenoh's queues hold at most ``capacity`` samples a key (each as large as Zenoh delivers, see
@@ -329,7 +329,7 @@ class PolledInbox:
         self.received = 0
         self.oversize = 0
         self.dropped = 0      # backlog entries pushed out by newer ones, counted
-        self.held_back = 0    # moves that stopped on move_max (Zenoh's queue perhaps not empty)
+        self.held_back = 0    # moves that found Zenoh's queue full (its link held back) or stopped on move_max
         self.budget_hits = 0  # drains that stopped on the budget with entries left
 
     def subscribe(self, session: zenoh.Session, key: str):
@@ -347,10 +347,13 @@ class PolledInbox:
         for key, channel, sub, q in self._keys:
             cap = self.backlog[channel]
             lim = limits.get(channel) if limits is not None else None
+            full = self.capacity[channel]
+            moved = 0
             for _ in range(self.move_max):
                 sample = sub.try_recv()
                 if sample is None:
                     break
+                moved += 1
                 payload = sample.payload
                 n = len(payload)  # ZBytes.__len__: no copy
                 if lim is not None and n > lim:
@@ -363,7 +366,7 @@ class PolledInbox:
                     self.dropped += 1
                 q.append(item)
                 self.received += 1
-            else:
+            if moved >= full or moved == self.move_max:  # Zenoh's queue was full: its link was held back
                 self.held_back += 1
 
     def drain(self, limit: int = 10_000):

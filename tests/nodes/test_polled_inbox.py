@@ -12,6 +12,8 @@ import pytest
 import zenoh
 
 from common import wire
+
+BLOCK = zenoh.CongestionControl.BLOCK  # a sender held back waits (the default, drop, would lose at its end)
 from common.shell.zenoh_session import PolledInbox, make_config
 
 
@@ -58,8 +60,8 @@ def test_a_full_queue_holds_the_sender_back_and_every_sample_arrives_in_order(pa
     n = 3000  # far more than the queue holds, sent while nobody takes from it
     for i in range(n):
         pub.put(i.to_bytes(4, "little"))
-    tx.put("teleop/r1/model", b"m")
-    tx.put("teleop/r1/cmd", b"x" * (wire.MAX_PAYLOAD_BYTES["cmd"] + 1))  # over the cmd limit
+    tx.put("teleop/r1/model", b"m", congestion_control=BLOCK)
+    tx.put("teleop/r1/cmd", b"x" * (wire.MAX_PAYLOAD_BYTES["cmd"] + 1), congestion_control=BLOCK)  # over the limit
     time.sleep(0.3)
     got = _drain_until(inbox, n + 2)
     cmds = [p for _t, k, p in got if k == "teleop/r1/cmd"]
@@ -78,7 +80,7 @@ def test_a_drain_stops_on_its_budget_and_the_next_goes_on(pair):
     inbox.subscribe(rx, "teleop/r1/state")
     time.sleep(0.5)
     for i in range(500):
-        tx.put("teleop/r1/state", bytes([i % 256]))
+        tx.put("teleop/r1/state", bytes([i % 256]), congestion_control=BLOCK)
     time.sleep(0.5)
 
     def slow(it):
@@ -134,7 +136,7 @@ def test_a_flood_on_one_key_does_not_starve_another(trio):
     try:
         time.sleep(0.3)
         for i in range(3):
-            other.put("teleop/r1/model", bytes([i]))  # from another session: another link
+            other.put("teleop/r1/model", bytes([i]), congestion_control=BLOCK)  # from another session: another link
         models, periods = [], 0
         while len(models) < 3 and periods < 200:
             for _t, k, p in inbox.drain():
@@ -160,7 +162,7 @@ def test_a_backlog_beyond_its_size_drops_its_oldest_and_counts_them(pair):
     time.sleep(0.5)
     n = 500
     for i in range(n):
-        tx.put("teleop/r1/state", i.to_bytes(2, "little"))
+        tx.put("teleop/r1/state", i.to_bytes(2, "little"), congestion_control=BLOCK)
     time.sleep(0.5)
     taken = []
     for _ in range(40):  # a loop that takes one entry a period: the backlog overflows
