@@ -47,6 +47,7 @@ microseconds from run to run (the bare loop's too): one run does not decide.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -59,12 +60,17 @@ SCENARIOS = {
 }
 
 
-HOG = "while 1: pass"
+# a CPU hog that dies with the bench (PR_SET_PDEATHSIG = 1: SIGKILL when its parent ends, also when the bench
+# itself is killed; two hogs left over from a killed bench once loaded every later run)
+# (and one whose parent ended before it set that up leaves at once)
+HOG = ("import ctypes, os, signal; ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))\n"
+       "if os.getppid() != {parent}: raise SystemExit\nwhile 1: pass")
 
 
 def start_hogs(n: int) -> list:
     """n CPU-bound processes at normal priority (one per core: every core is busy all the time)."""
-    return [subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL) for _ in range(n)]
+    hog = HOG.format(parent=os.getpid())
+    return [subprocess.Popen([sys.executable, "-c", hog], stdin=subprocess.DEVNULL) for _ in range(n)]
 
 
 def stop_hogs(hogs: list) -> None:
