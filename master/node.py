@@ -5,7 +5,8 @@ Imperative shell around :class:`master.core.MasterController` and an operator
 local loop runs at 1 kHz on the monotonic clock and never waits on the
 network: arriving ``state``/``params`` wait in Zenoh's own queues
 (``common.shell.zenoh_session.PolledInbox``), which the loop empties at the
-start of a period (arrival time: that period's), then the operator feels the force of the virtual model (eq. 11)
+start of a period (arrival time: that period's), then the operator feels the
+force of the virtual model (eq. 11)
 computed in the same period, and a ``cmd`` goes out every 1/cmd-rate s.
 
 Link status (round trip from the echoed command sequence number, loss from

@@ -286,7 +286,6 @@ def publisher(session: zenoh.Session, key_expr: str, *, channel: str, block: boo
     return session.declare_publisher(key_expr, congestion_control=cc.BLOCK, priority=zenoh.Priority.DATA_HIGH)
 
 
-
 class PolledInbox:
     """Zenoh's own queue per key, emptied by the node's loop: no Python runs on Zenoh's threads for these keys.
 
@@ -304,8 +303,8 @@ class PolledInbox:
       stands for it. Zenoh's queue is emptied every period, so it holds its receiving task back (back-pressure to
       the sender, everything else on that link waits too) only when more than ``capacity`` (or ``move_max``)
       samples of a key arrive in one period or the loop stands still: ``held_back`` counts the moves that
-      took a whole queue's worth (it was full) or stopped on ``move_max``. A link held back for longer than Zenoh's lease (10 s)
-      is closed by Zenoh: subscribe just before the loop starts and undeclare as soon as it ends.
+      took a whole queue's worth (it was full) or stopped on ``move_max``. A link held back for longer than
+      Zenoh's lease (10 s) is closed by Zenoh: subscribe just before the loop starts, undeclare when it ends.
     * ``t_rx`` is the period the loop moved the sample in (when it can act on it), not when Zenoh delivered it.
     * Memory: Zenoh's queues hold at most ``capacity`` samples a key (each as large as Zenoh delivers, see
       ``MAX_MESSAGE_BYTES``); the backlogs at most ``backlog`` payloads a key, each within its channel's limit.
@@ -325,7 +324,10 @@ class PolledInbox:
         self.clock = clock or time.monotonic
         self.limits = dict(limits) if limits else None
         self.budget_s = float(budget_s)
-        self._keys: list[tuple[str, str, object, deque]] = []  # (key, channel, subscriber, backlog)
+        # per key, fixed at subscribe: (key, subscriber, backlog, its size, its channel's payload limit or None,
+        # Zenoh's queue size); the backlogs alone, in the same order, for drain
+        self._keys: list[tuple[str, object, deque, int, int | None, int]] = []
+        self._queues: list[deque] = []
         self.received = 0
         self.oversize = 0
         self.dropped = 0      # backlog entries pushed out by newer ones, counted
@@ -337,17 +339,17 @@ class PolledInbox:
         channel = key.rsplit("/", 1)[-1]
         if channel not in self.capacity:
             raise ValueError(f"no capacity for channel {channel!r} (key {key!r})")
-        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity[channel]))
-        self._keys.append((key, channel, sub, deque()))
+        n = self.capacity[channel]
+        sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(n))
+        q: deque = deque()
+        lim = self.limits.get(channel) if self.limits is not None else None
+        self._keys.append((key, sub, q, self.backlog[channel], lim, n))
+        self._queues.append(q)
         return sub
 
     def _move(self) -> None:
         t = self.clock()
-        limits = self.limits
-        for key, channel, sub, q in self._keys:
-            cap = self.backlog[channel]
-            lim = limits.get(channel) if limits is not None else None
-            full = self.capacity[channel]
+        for key, sub, q, cap, lim, full in self._keys:
             moved = 0
             for _ in range(self.move_max):
                 sample = sub.try_recv()
@@ -376,7 +378,7 @@ class PolledInbox:
         self._move()
         perf = time.perf_counter
         end = perf() + self.budget_s if self.budget_s > 0 else None
-        queues = [q for _k, _c, _s, q in self._keys]
+        queues = self._queues
         i = 0
         while i < limit:
             served = False
@@ -396,4 +398,4 @@ class PolledInbox:
 
     def __len__(self) -> int:
         """Entries in the backlogs (not counting what Zenoh's queues hold)."""
-        return sum(len(q) for _k, _c, _s, q in self._keys)
+        return sum(len(q) for q in self._queues)
