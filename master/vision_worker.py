@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from common import wire
 from common.jpeg import encode_jpeg
 from common.shell import runtime as rt
+from common.shell.zenoh_session import Oversize, take_payload
 from master.fusion import MasterVision
 
 __all__ = ["VisionWorker", "VisionCore", "FrameSummary", "MODES"]
@@ -256,14 +257,13 @@ class VisionWorker:
     def callback(self, sample) -> None:
         """What to give ``declare_subscriber`` for ``teleop/<robot>/frame``: a payload over the frame limit is
         refused by its length (``ZBytes.__len__``, no copy) before anything copies it (issue 13)."""
-        payload = sample.payload
-        n = len(payload)
-        if n > wire.MAX_PAYLOAD_BYTES["frame"]:
+        item = take_payload(sample.payload, wire.MAX_PAYLOAD_BYTES["frame"])
+        if type(item) is Oversize:
             with self._cond:
                 self.frames_rx += 1
                 self.oversize += 1
             return
-        self.offer(self._clock(), payload.to_bytes())
+        self.offer(self._clock(), item)
 
     def offer(self, t_rx: float, payload: bytes) -> None:
         with self._cond:

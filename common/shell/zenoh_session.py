@@ -48,6 +48,7 @@ __all__ = [
     "Inbox",
     "PolledInbox",
     "Oversize",
+    "take_payload",
     "LivelinessWatch",
     "publisher",
 ]
@@ -134,6 +135,15 @@ class Oversize:
         return self.nbytes
 
 
+def take_payload(payload, limit: int | None):
+    """A sample's payload as bytes, or an :class:`Oversize` of its length where that is over ``limit``: the
+    length is read first (``ZBytes.__len__``, no copy), so a payload refused is never copied (issue 13)."""
+    n = len(payload)
+    if limit is not None and n > limit:
+        return Oversize(n)
+    return payload.to_bytes()
+
+
 class Inbox:
     """Bounded, thread-safe mailbox: Zenoh threads put, the loop drains.
 
@@ -190,16 +200,10 @@ class Inbox:
                 self.over_budget += 1
                 return
             self.bytes_in += n
-        if self.limits is not None:
-            n = len(payload)  # ZBytes.__len__: no copy
-            if n > self.limits.get(key.rsplit("/", 1)[-1], n):
-                q.append((self.clock(), key, Oversize(n)))
-                self.oversize += 1
-                self.received += 1
-                if self.event is not None:
-                    self.event.set()
-                return
-        q.append((self.clock(), key, payload.to_bytes()))
+        item = take_payload(payload, None if self.limits is None else self.limits.get(key.rsplit("/", 1)[-1]))
+        if type(item) is Oversize:
+            self.oversize += 1
+        q.append((self.clock(), key, item))
         self.received += 1
         if self.event is not None:
             self.event.set()
@@ -356,17 +360,13 @@ class PolledInbox:
                 if sample is None:
                     break
                 moved += 1
-                payload = sample.payload
-                n = len(payload)  # ZBytes.__len__: no copy
-                if lim is not None and n > lim:
-                    item = (t, key, Oversize(n))
+                item = take_payload(sample.payload, lim)
+                if type(item) is Oversize:
                     self.oversize += 1
-                else:
-                    item = (t, key, payload.to_bytes())
                 if len(q) >= cap:
                     q.popleft()
                     self.dropped += 1
-                q.append(item)
+                q.append((t, key, item))
                 self.received += 1
             if moved >= full or moved == self.move_max:  # Zenoh's queue was full: its link was held back
                 self.held_back += 1

@@ -264,9 +264,10 @@ def measured(what: str, **figures) -> None:
 
 
 BARE_LOOP = r"""
-import json, sys
+import json, sys, time
 sys.path.insert(0, sys.argv[2])
 from common.shell import runtime as rt
+work_s = float(sys.argv[3])
 rt.prepare_process()
 stop = rt.StopFlag().install()
 loop = rt.PeriodicLoop(0.001, spin_s=0.00025, catch_up=True)
@@ -274,6 +275,9 @@ print("running", flush=True)
 loop.start()
 while not stop:
     loop.wait()
+    t_work = time.thread_time()
+    while time.thread_time() - t_work < work_s:   # this thread's own CPU: as busy as a node's period
+        pass
     if stop.reset_requested:
         stop.reset_requested = False
         loop.reset_stats()
@@ -283,11 +287,18 @@ json.dump(loop.summary(), open(sys.argv[1], "w"))
 
 class BareLoop:
     """A 1 kHz loop doing nothing, with the nodes' sleep+spin policy, in its own process: the reference for what
-    this machine's load alone does to a loop (SIGUSR1 restarts its statistics, SIGINT writes them)."""
+    this machine's load alone does to a loop (SIGUSR1 restarts its statistics, SIGINT writes them).
 
-    def __init__(self, stats_path: Path):
+    ``work_s``: CPU time the loop burns each period after it wakes, for a reference as busy as a node. On a
+    machine with more runnable work than cores the fair scheduler gives a waking thread less claim to the CPU the
+    more it has used, so a node that works in its period is late more often than a loop that does nothing, with no
+    fault of its own; a reference that works as much is late as often (make test, 12-24: the flooded master missed
+    29 % of its periods beside an idle reference's 20 %, the slave, which works less, 20 %)."""
+
+    def __init__(self, stats_path: Path, work_s: float = 0.0):
         self.stats_path = Path(stats_path)
-        self.proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(stats_path), str(ROOT)], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(stats_path), str(ROOT), repr(work_s)],
+                                     cwd=ROOT,
                                      stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
         assert self.proc.stdout.readline().strip() == "running"
 

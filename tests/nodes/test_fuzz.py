@@ -58,6 +58,10 @@ pytestmark = pytest.mark.network
 N_TOTAL = int(os.environ.get("TELEOP_FUZZ_N", "100000"))
 RATE_HZ = 6_000       # payloads per second, both sessions together (the nodes' inboxes absorb ~50 000/s)
 VIA_NETEM = 0.1       # the share that crosses netem's forwarding loop
+# CPU a reference loop burns each period to be as busy as the flooded nodes: their processes used 8-12 % of a core
+# over the flood beside 2 hogs, 20-28 % on a quiet machine with the spin (TELEOP_MEASURED=... {slave,master}_loop
+# .cpu_pct); the test checks that the reference was as busy
+BUSY_WORK_S = 0.0002   # ~20 % beside hogs, ~37 % on a quiet machine (where the nodes spin up to 28 %)
 LOSSY = {"cmd", "state", "frame"}  # what netem forwards with congestion control drop
 SEED_BATCH = 40       # hypothesis draws this many broken messages per example
 VARIANTS = 24         # cheap variants of each drawn message
@@ -270,9 +274,11 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
                 for pk, t in side_of.items()}
         bare = BareLoop(tmp_path / "bare.json")  # what the machine's load alone does to a 1 kHz loop meanwhile
         ns.append(bare)
+        busy = BareLoop(tmp_path / "busy.json", work_s=BUSY_WORK_S)  # and to one as busy as the nodes
+        ns.append(busy)
         assert wait_until(lambda: (m := fz_s.last()) is not None and m["watchdog"] == "ok", 30.0)
         time.sleep(3.0)  # all paths up (netem's tokens mirrored, the master hearing states); 3 status windows
-        for n in (slave, master, bare):  # loop statistics from here: the fuzz window
+        for n in (slave, master, bare, busy):  # loop statistics from here: the fuzz window
             n.signal(signal.SIGUSR1) if isinstance(n, Node) else n.reset()
         t_slave0 = _loop_windows(slave)[-1][0] if _loop_windows(slave) else 0.0
         path_rng = random.Random(1)
@@ -292,7 +298,7 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
         for n in (slave, netem, master):
             assert n.alive(), n.text()[-2000:]
         windows = _loop_windows(slave)
-        bare_loop = bare.stop()
+        bare_loop, busy_loop = bare.stop(), busy.stop()
         assert master.interrupt() == 0
         assert netem.interrupt() == 0
         assert slave.interrupt() == 0
@@ -338,25 +344,27 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
     assert nn["counts"]["received"] == nn["counts"]["forwarded"] + sum(s["held"] for s in nn["shapers"].values())
     assert nn["counts"]["received"] >= crossed
     # the servo kept its period while it was flooded: over the fuzz window it missed at most 5 % more of its
-    # periods than a bare 1 kHz loop (no work, no messages) running beside it on this machine at the same time,
-    # and it wakes up on time in the median (a missed period is caught up, not skipped: the arm's simulation and
-    # the filters see every period)
-    loop = ss["loop"]
+    # periods than a reference 1 kHz loop (no messages) running beside it on this machine at the same time, and it
+    # wakes up on time in the median (a missed period is caught up, not skipped: the arm's simulation and the filters
+    # see every period). The reference burns as much CPU in its period as the node does: beside other work an idle
+    # loop is woken sooner than a working one (BareLoop's docstring; make test on 12-24 failed on that, not on a
+    # node), and it really was as busy as each node:
+    loop, mloop = ss["loop"], ms["loop"]
+    assert busy_loop["cpu_pct"] >= max(loop["cpu_pct"], mloop["cpu_pct"]), (loop, mloop, busy_loop)
     before = [m for t, m in windows if t <= t_slave0][-3:]
     base_pct = 100.0 * sum(before) / (1000.0 * len(before)) if before else 0.0
-    assert loop["missed_pct"] <= bare_loop["missed_pct"] + 5.0, (loop, bare_loop)
+    assert loop["missed_pct"] <= busy_loop["missed_pct"] + 5.0, (loop, busy_loop, bare_loop)
     # median wake-up: within 0.1 ms of on time, or -- on a machine that makes every loop late (beside CPU hogs
-    # the bare loop's median is 3-6 ms) -- within 1.5x the bare loop's median measured beside it (bench_loops
+    # the bare loop's median is 3-6 ms) -- within 1.5x the reference's median measured beside it (bench_loops
     # --load 2: the nodes' medians are 0.9-1.2x the bare loop's)
-    assert loop["p50_ms"] < max(0.1, 1.5 * (bare_loop["p50_ms"] or 0.0)), (loop, bare_loop)
-    # and so did the master, though the slave's queues were flooded: a full queue holds Zenoh's receiving task
-    # back (common.shell.zenoh_session.PolledInbox), and the master's blocking puts (models) on that link must
-    # not stall its loop; same margins as the slave's (its statistics are reset at the same moment)
-    mloop = ms["loop"]
-    assert mloop["missed_pct"] <= bare_loop["missed_pct"] + 5.0, (mloop, bare_loop)
-    assert mloop["p50_ms"] < max(0.1, 1.5 * (bare_loop["p50_ms"] or 0.0)), (mloop, bare_loop)
+    assert loop["p50_ms"] < max(0.1, 1.5 * (busy_loop["p50_ms"] or 0.0)), (loop, busy_loop, bare_loop)
+    # and so did the master, though the queues were flooded: a full queue holds Zenoh's receiving task back
+    # (common.shell.zenoh_session.PolledInbox), and the master's blocking puts on that link must not stall its loop
+    # (a stall of a few periods shows as missed periods, a stuck put as all of them); same reference and margins
+    assert mloop["missed_pct"] <= busy_loop["missed_pct"] + 5.0, (mloop, busy_loop, bare_loop)
+    assert mloop["p50_ms"] < max(0.1, 1.5 * (busy_loop["p50_ms"] or 0.0)), (mloop, busy_loop, bare_loop)
     measured("fuzz", sent=n_sent, by_kind={k: total(k) for k in SHARE}, via_netem={k: sent[("netem", k)] for k in SHARE},
              lost_on_the_way=lost, faults=dict(sum(faults.values(), Counter())),
              skipped_valid_variants=skipped_valid, generate_s=round(t_gen, 1), fuzz_s=round(t_fuzz, 1),
              rate_per_s=round(n_sent / t_fuzz), slave_missed_pct_before=round(base_pct, 2), bare_loop=bare_loop,
-             slave_loop=loop, master_loop=ms["loop"], netem_crossed=crossed, vision=v)
+             slave_loop=loop, master_loop=ms["loop"], busy_loop=busy_loop, netem_crossed=crossed, vision=v)
