@@ -527,7 +527,7 @@ class ContactPosition(Effect):
         s.progress("contact_position: search over one rest position", None)
         pts, shifts = s.contact_search(model_terms, st)
         sh = [shifts(p[0]) for p in pts]
-        res = s.cv_per_fold(lambda k: model_terms, st, shifts=sh[:-1])
+        res = s.cv_per_fold(lambda k: model_terms, st, shifts=sh[:-1], rest=True)
         X = pts[-1][0]
         free = tuple(sorted(set(st.free) | {"contact_position"}))
         ns = ModelState(specs=list(st.specs), contact_shift_m=sh[-1], force_delay_s=st.force_delay_s, free=free,
@@ -556,8 +556,8 @@ class ContactPosition(Effect):
         terms = model_terms + [T.parse_spec(c.spec)]
         pts, shifts = s.contact_search(terms, st)
         sh = [shifts(p[0]) for p in pts]
-        res = s.cv_per_fold(lambda k: terms, st, shifts=sh[:-1])
-        st_c = ModelState(st.specs, sh[-1], st.force_delay_s)
+        res = s.cv_per_fold(lambda k: terms, st, shifts=sh[:-1], rest=True)
+        st_c = ModelState(st.specs, sh[-1], st.force_delay_s, rest_position_m=float(pts[-1][0]))
         theta, _ = s.fit_all(terms, st_c)
         bad = s.implausible(T.Model(terms), theta, st_c)
         return {"rms_error_N": rms_of(res), "contact_position_m": float(pts[-1][0]), "plausible": not bad}

@@ -52,10 +52,14 @@ class Engine:
 
     # -- states -------------------------------------------------------------
     def state_arrays(self, st: ModelState, where: np.ndarray | None = None, delay: float | None = None,
-                     shift: float | None = None):
-        """(x_e, ẋ, ẍ) on contact samples (or a subset ``where`` of them) for a model state."""
+                     shift: float | None = None, rest: bool | None = None):
+        """(x_e, ẋ, ẍ) on contact samples (or a subset ``where`` of them) for a model state.
+
+        ``rest``: the contact points are one rest position (a place, as a given contact position is), not the
+        force steps; default: whether ``st`` has one. Under a delay d only force steps move (``_contact_points``)."""
         d = st.force_delay_s if delay is None else delay
         dl = st.contact_shift_m if shift is None else shift
+        rest = st.rest_position_m is not None if rest is None else rest
         sel = slice(None) if where is None else where
         if isinstance(dl, np.ndarray):
             dl = dl[self.ep_of[sel]] if len(dl) else 0.0
@@ -69,33 +73,38 @@ class Engine:
             if d not in self._sub_delayed:   # the delay searches ask for the same delays model after model
                 if len(self._sub_delayed) >= self.SUB_DELAYED_MAX:
                     self._sub_delayed.clear()
-                self._sub_delayed[d] = self._delayed(d, t_s, i_s, self.ep_of[sel])
-            xs_c, xds, xdds = self._sub_delayed[d]
-            return xs_c + dl, xds.copy(), xdds.copy()
+                self._sub_delayed[d] = self._delayed(d, t_s, i_s)
+            xs, xds, xdds = self._sub_delayed[d]
+            return xs - self._contact_points(d, rest, self.ep_of[sel]) + dl, xds.copy(), xdds.copy()
         else:
             if d == 0.0:
                 return self.xe[sel] + dl, self.xd[sel], self.xdd[sel]
             t_s, i_s = self.t[sel], self.idx[sel]
-        xs_c, xds, xdds = self._delayed(d, t_s, i_s, self.ep_of[sel])
-        return xs_c + dl, xds, xdds
+        xs, xds, xdds = self._delayed(d, t_s, i_s)
+        return xs - self._contact_points(d, rest, self.ep_of[sel]) + dl, xds, xdds
 
     SUB_DELAYED_MAX = 256   # delays whose search-subset arrays are kept (3 arrays of ≤ max_search each)
 
-    def _delayed(self, d, t_s, i_s, ep):
-        """(x − contact position, ẋ, ẍ) at t − d for the samples at times ``t_s`` (indices ``i_s``, episodes ``ep``)."""
+    def _delayed(self, d, t_s, i_s):
+        """(x, ẋ, ẍ) at t − d for the samples at times ``t_s`` (indices ``i_s``)."""
         p = self.p
-        xs, xds, xdds = interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd),
-                                   guess=i_s - int(round(d / p.dt_s)) if p.dt_s > 0 else None)
-        if len(self.t_on) and not p.contact_position_given:
-            # the force step came d late: the contact was where the tool was d earlier. The step's own position
-            # is moved by the motion over d at the onset (not replaced by the position then: after a bounce the
-            # contact position is the first touch's, before the episode's onset)
-            xc = (self.xc_ep - np.interp(self.t_on, p.t, p.x) + np.interp(self.t_on - d, p.t, p.x))[ep]
-        elif len(self.t_on):
-            xc = self.xc_ep[ep]                            # a given contact position is a geometric fact
-        else:
-            xc = 0.0
-        return xs - xc, xds, xdds
+        return interp_many(t_s - d, p.t, (p.x, p.xd, p.xdd),
+                           guess=i_s - int(round(d / p.dt_s)) if p.dt_s > 0 else None)
+
+    def _contact_points(self, d, rest, ep):
+        """The contact point of each sample's episode (episodes ``ep``) under a delay d; ``rest``: the state's
+        contact points are one rest position (its shifts are added by the caller)."""
+        p = self.p
+        if not len(self.t_on):
+            return 0.0
+        if p.contact_position_given or rest:
+            # a given contact position, or one rest position, is a geometric fact: a late force step does not move
+            # it (moved, x_e at the rest position would be off by the approach's motion over d, in each episode)
+            return self.xc_ep[ep]
+        # the force step came d late: the contact was where the tool was d earlier. The step's own position is
+        # moved by the motion over d at the onset (not replaced by the position then: after a bounce the contact
+        # position is the first touch's, before the episode's onset)
+        return (self.xc_ep - np.interp(self.t_on, p.t, p.x) + np.interp(self.t_on - d, p.t, p.x))[ep]
 
     # -- columns ------------------------------------------------------------
     def context(self, m: int):

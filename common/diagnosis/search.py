@@ -244,10 +244,10 @@ class Search:
             return base + (xc - X)
 
         _, xd, xdd = e.state_arrays(st, where=sub)
-        A0 = e.columns(terms, *e.state_arrays(st, where=sub, shift=shifts(0.0)))
+        A0 = e.columns(terms, *e.state_arrays(st, where=sub, shift=shifts(0.0), rest=True))
 
         def columns_at(pt):
-            xe = e.state_arrays(st, where=sub, shift=shifts(pt[0]))[0]   # ẋ, ẍ do not move with X
+            xe = e.state_arrays(st, where=sub, shift=shifts(pt[0]), rest=True)[0]   # ẋ, ẍ do not move with X
             return e.columns_at_depth(terms, A0.copy(), xe, xd, xdd)
 
         span = 0.1 * e.depth_scale
@@ -460,11 +460,12 @@ class Search:
                     break
         return pts, st_v
 
-    def cv_per_fold(self, terms_of_fold, st, delays=None, shifts=None):
+    def cv_per_fold(self, terms_of_fold, st, delays=None, shifts=None, rest=None):
         """Held-out residuals where fold k uses ``terms_of_fold(k)`` (delay ``delays[k]``, shift ``shifts[k]``).
 
         One column build and one set of per-fold Gram matrices per distinct
         (terms, delay, shift), so folds that chose the same nonlinear parameters share them.
+        ``rest``: the shifts put the contacts at one rest position (see :meth:`Engine.state_arrays`).
         """
         e = self.eng
         res = np.empty(e.n)
@@ -482,7 +483,8 @@ class Search:
             key = (tuple(t.spec for t in terms), d, sk)
             if key not in built:
                 if (d, sk) not in states:
-                    states[(d, sk)] = e.state_arrays(st, delay=d, shift=None if sk is None else shifts[sk])
+                    states[(d, sk)] = e.state_arrays(st, delay=d, shift=None if sk is None else shifts[sk],
+                                                     rest=rest)
                 xe, xd, xdd = states[(d, sk)]
                 A = e.columns(terms, xe, xd, xdd)
                 built[key] = (A,) + e.grams(A, e.y, e.slices)[:2]

@@ -21,6 +21,7 @@ from tests.helpers import csvgen
 
 from common.app import diagnose_cmd as CLI  # noqa: E402
 from common import diagnosis as D  # noqa: E402
+from common.diagnosis.engine import Engine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 NOISE = 0.05
@@ -148,6 +149,40 @@ def test_a_lagging_force_sensor_is_found_as_force_delay_with_its_lag():
     assert top.effect == "force_delay"
     assert top.parameters["force_delay_s"] == pytest.approx(csvgen.HIDDEN_DEFAULTS["force_delay"]["d"], abs=0.002)
     assert top.rms_error_N <= 1.5 * dg.noise_floor_N
+
+
+def test_under_a_delay_one_rest_position_stays_where_it_is():
+    # a late force step is moved back by the tool's motion over d; one rest position is a place and is not: x_e is
+    # x(t − d) − X on every contact sample (and on the searches' subset), whatever each contact's force step
+    r = record(["displaced_rest"])
+    p = D.prepare(r.t, r.x, r.f)
+    e = Engine(p)
+    xc = np.array([ep.contact_position_m for ep in p.episodes])
+    X, d = 0.05, 0.012
+    st = D.ModelState(list(D.T.BASE_TERMS), xc - X, d, (), X)
+    xe, _, _ = e.state_arrays(st)
+    assert np.allclose(xe, np.interp(e.t - d, p.t, p.x) - X, atol=1e-12)
+    xs, _, _ = e.state_arrays(st, where=e.sub)
+    assert np.allclose(xs, xe[e.sub], atol=1e-12)
+    # the force steps (no rest position) still move by the motion over d at each onset
+    t_on = np.array([ep.t_on_s for ep in p.episodes])
+    moved = xc - np.interp(t_on, p.t, p.x) + np.interp(t_on - d, p.t, p.x)
+    xe0, _, _ = e.state_arrays(D.ModelState(list(D.T.BASE_TERMS), 0.0, d))
+    assert np.allclose(xe0, np.interp(e.t - d, p.t, p.x) - moved[e.ep_of], atol=1e-12)
+    assert np.ptp(moved - xc) > 1e-4   # the tool moves at the onsets: the two differ here
+
+
+def test_a_lagging_sensor_is_found_on_an_object_touched_away_from_its_rest_position():
+    # one rest position for all contacts, and a sensor lag: the chain adds force_delay with its lag and leaves the
+    # noise. When the rest position was moved with d like a force step, the delay found nothing (d ≈ 0.3 ms) and
+    # the chain stopped at 1.5x the noise floor
+    r = record(["displaced_rest", "force_delay"])
+    p = D.prepare(r.t, r.x, r.f)
+    add, dg = D.follow_recommendations(p)
+    assert add == ["force_delay"]
+    assert dg.fit.state.rest_position_m == pytest.approx(0.05, abs=2e-5)
+    assert dg.fit.state.force_delay_s == pytest.approx(csvgen.HIDDEN_DEFAULTS["force_delay"]["d"], rel=0.05)
+    assert dg.fit.rms_error_N <= 1.2 * dg.noise_floor_N
 
 
 def test_look_alike_candidates_are_flagged_with_the_motion_that_separates_them():
