@@ -97,7 +97,12 @@ implausible in the current model (a mass flipped by a missing delay) does not
 block it. An effect implausible alone is recommended when a second effect
 makes the pair plausible and clearly better than the best plausible single
 (``pipeline._implausible_pair``: a missing delay bends hunt_crossley's λ
-negative). The set selection is stepwise in both directions with a swap step:
+negative). Two effects that are consistent only together (coulomb and
+quadratic_damping, each standing in for the other in some contacts and
+failing in others) are recommended as a pair when nothing is recommended
+alone and the error is above the noise: each passes the rule with the other
+in, and the pair lowers the error by ≥ 20 % in K−1 of K folds
+(``pipeline._joint_pair``). The set selection is stepwise in both directions with a swap step:
 an effect of the set is replaced by the simpler effect nested in it (stribeck
 by coulomb) when the model with it fits as well (the backward rule: ≤ 2 % and
 not significantly worse). Last, a set with a depth law has it replaced by a

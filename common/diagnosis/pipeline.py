@@ -110,6 +110,10 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     pair = _implausible_pair(dg, fit, ranked, lib, noise)
     if pair is not None:
         rec, rec_text = pair
+    elif rec is None:
+        pair = _joint_pair(dg, fit, ranked, lib, noise)
+        if pair is not None:
+            rec, rec_text = pair
     chosen, chain, final = _select_set(dg, fit, ranked, rec, lib, noise) if rec else ([], [], fit)
     free_law = _free_depth_law_wins(dg, final, noise)
     if free_law is not None:
@@ -189,6 +193,68 @@ def _implausible_pair(dg: Search, fit, ranked, lib, noise):
                       f"{f_a.rms_error_N:.3g} N ({1 - f_a.rms_error_N / fit.rms_error_N:.0%} removed) with every "
                       f"parameter plausible; {c.effect} alone makes {', '.join(c.implausible)} implausible, the "
                       f"bend that the missing {a.effect} leaves in it{alt}")
+
+
+def _joint_pair(dg: Search, fit, ranked, lib, noise, top: int = 3):
+    """Two effects that lower the held-out error consistently only together: the pair, chosen jointly.
+
+    Two effects of the same variable (coulomb and quadratic_damping, both odd
+    in the speed) can each fit one part of a record and miss another alone:
+    on a record of two presses at different speeds each lowered the held-out
+    error by 30–40 % overall and raised it in the other press's folds, so
+    neither was consistent and the one-at-a-time rule recommended nothing,
+    while with either in the model the other was better in every fold and
+    the pair left the noise. So when nothing is recommended and the error is
+    above the noise (> 1.2× the floor), each of the ``top`` best candidates
+    (plausible or not: alone, one bends towards the other — coulomb went
+    negative there) is put in the model and the rest of
+    the library judged against it; a pair is recommended (the first of the
+    two; the set selection adds the second) when each of its effects passes
+    the recommendation rule with the other in the model (consistent over
+    folds, ≥ 10 %, plausible where excited), and the pair lowers the error
+    below the model's by ≥ 20 % (twice the single rule's share, for two
+    effects), in at least K−1 of the K folds, significantly (paired z ≥ 2),
+    with every excited parameter plausible. None otherwise.
+    """
+    if not noise > 0 or fit.rms_error_N <= 1.2 * noise:
+        return None
+    alone = {c.effect: c for c in ranked if c.effect != "contact_position"}
+    picks = [c for c in ranked if c.effect in alone][:top]
+    e = dg.eng
+
+    def names_of(eff):
+        return [n for n in lib if n.split("(")[0].strip() == eff]
+
+    def passes(c):
+        return c.significant and c.reduction >= 0.10 and c.plausible
+
+    s_old = np.bincount(e.fold, weights=fit.residual * fit.residual, minlength=e.K)
+    best = None
+    for a in picks:
+        f_a = dg.fit(a.state)
+        others = [n for eff in alone if eff != a.effect for n in names_of(eff)]
+        for b in dg.candidates(f_a.state, f_a, others):
+            if not passes(b) or b.effect not in alone:
+                continue
+            f_ab = dg.fit(b.state)
+            s_new = np.bincount(e.fold, weights=f_ab.residual * f_ab.residual, minlength=e.K)
+            if (f_ab.implausible or f_ab.rms_error_N > 0.8 * fit.rms_error_N or int(np.sum(s_new < s_old)) < e.K - 1
+                    or e.paired_z(fit.residual, f_ab.residual) < 2.0):
+                continue
+            if best is not None and f_ab.rms_error_N >= best[2].rms_error_N:
+                continue
+            f_b = dg.fit(alone[b.effect].state)   # and the first judged with the second in
+            back = [x for x in dg.candidates(f_b.state, f_b, names_of(a.effect)) if x.effect == a.effect]
+            if back and passes(back[0]):
+                best = (a, b, f_ab)
+    if best is None:
+        return None
+    a, b, f_ab = best
+    return a.effect, (f"add {a.effect}, then {b.effect}: together they cut the held-out error to "
+                      f"{f_ab.rms_error_N:.3g} N ({1 - f_ab.rms_error_N / fit.rms_error_N:.0%} removed, lower in "
+                      f"{e.K - 1} or more of the {e.K} folds), where alone {a.effect} removes "
+                      f"{max(a.reduction, 0):.0%} and {b.effect} {max(alone[b.effect].reduction, 0):.0%}, neither "
+                      "consistently (each stands in for the other in some contacts and fails in others)")
 
 
 DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")

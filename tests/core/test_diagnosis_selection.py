@@ -72,3 +72,31 @@ def test_add_reports_the_refitted_candidate_the_sweep_judged_and_the_look_ahead_
     c.with_contact = {"rms_error_N": 0.0, "contact_position_m": 0.0, "plausible": True}
     again = s.reshaped(base.state, base, c)
     assert again is not c and again.with_contact is c.with_contact
+
+
+def test_two_velocity_effects_that_are_consistent_only_together_are_chosen_as_a_pair():
+    # a lock-step simulation with two long presses at different speeds (bench_diagnosis_accuracy.py seed 2, record
+    # 24, rounded): with the cubic spring in, coulomb alone (-38 %, implausible: negative) and quadratic_damping alone
+    # (-32 %) each lowered the held-out error overall and raised it in the other press's folds, so neither was
+    # consistent and the chain ended on the spring; with either in, the other is better in every fold
+    from common.app import lockstep
+    from common.app import scenario
+
+    o = {"environment.hidden": ["coulomb", "cubic_stiffness", "quadratic_damping"], "duration_s": 21.5,
+         "seed": 2000030, "environment.mass_kg": 0.515, "environment.damping_Ns_m": 17.8,
+         "environment.stiffness_N_m": 344.0, "sensors.force_noise_N": 0.0315, "sensors.encoder_resolution_m": 6.1e-6,
+         "environment.coulomb_N": 0.175, "environment.cubic_stiffness_k3": 59500.0,
+         "environment.quadratic_damping_c2": 3280.0}
+    r = lockstep.run(scenario.load("quick", o))
+    prep = D.prepare(r.slave["t"], r.slave["x"], r.slave["f"])
+    add, dg = D.follow_recommendations(prep)
+    assert sorted(add) == ["coulomb", "cubic_stiffness", "quadratic_damping"], (add, dg.recommendation_text)
+    p = dict(zip(dg.fit.param_names, dg.fit.theta))
+    assert p["coulomb"] == pytest.approx(0.175, rel=0.25)
+    assert p["c2"] == pytest.approx(3280.0, rel=0.25)
+    assert p["damping"] == pytest.approx(17.8, rel=0.25)
+    assert dg.fit.rms_error_N < 1.3 * prep.noise_floor_N
+    # the step that chose the pair says so
+    first = D.diagnose(prep, add=["cubic_stiffness"])
+    assert first.recommendation in ("coulomb", "quadratic_damping")
+    assert "then" in first.recommendation_text and "together" in first.recommendation_text
