@@ -29,6 +29,16 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.network)
 
 
+@pytest.fixture(autouse=True)
+def _term_registry_per_test(monkeypatch):
+    """Terms a test registers (a user term, an ``--effects-file`` plug-in run in-process) stay in that test: the
+    default library of the diagnosis is every registered term, so one left behind changed the candidates of other
+    tests on the same pytest-xdist worker (``tests/core/test_terms.py``'s user term was found by a selection test)."""
+    from common import terms
+
+    monkeypatch.setattr(terms, "_FACTORIES", dict(terms._FACTORIES))
+
+
 @pytest.fixture(scope="session")
 def shared_demo(tmp_path_factory):
     """`teleop demo` at 1 s one way for 25 s and `teleop sim` on the same scenario, run once for the session: the

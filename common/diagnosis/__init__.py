@@ -101,7 +101,8 @@ negative). Two effects that are consistent only together (coulomb and
 quadratic_damping, each standing in for the other in some contacts and
 failing in others) are recommended as a pair when nothing is recommended
 alone and the error is above the noise: each passes the rule with the other
-in, and the pair lowers the error by ≥ 20 % in K−1 of K folds
+in (the second being what the selection then adds), and the pair lowers
+the error by ≥ 20 % overall, lower in at least K−1 of K folds
 (``pipeline._joint_pair``). The set selection is stepwise in both directions with a swap step:
 an effect of the set is replaced by the simpler effect nested in it (stribeck
 by coulomb) when the model with it fits as well (the backward rule: ≤ 2 % and

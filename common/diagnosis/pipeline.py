@@ -218,8 +218,11 @@ def _joint_pair(dg: Search, fit, ranked, lib, noise, top: int = 3):
     """
     if not noise > 0 or fit.rms_error_N <= 1.2 * noise:
         return None
-    alone = {c.effect: c for c in ranked if c.effect != "contact_position"}
-    picks = [c for c in ranked if c.effect in alone][:top]
+    alone: dict = {}
+    for c in ranked:
+        if c.effect != "contact_position":
+            alone.setdefault(c.effect, c)
+    picks = list(alone.values())[:top]
     e = dg.eng
 
     def names_of(eff):
@@ -232,29 +235,38 @@ def _joint_pair(dg: Search, fit, ranked, lib, noise, top: int = 3):
     best = None
     for a in picks:
         f_a = dg.fit(a.state)
-        others = [n for eff in alone if eff != a.effect for n in names_of(eff)]
-        for b in dg.candidates(f_a.state, f_a, others):
-            if not passes(b) or b.effect not in alone:
-                continue
-            f_ab = dg.fit(b.state)
-            s_new = np.bincount(e.fold, weights=f_ab.residual * f_ab.residual, minlength=e.K)
-            if (f_ab.implausible or f_ab.rms_error_N > 0.8 * fit.rms_error_N or int(np.sum(s_new < s_old)) < e.K - 1
-                    or e.paired_z(fit.residual, f_ab.residual) < 2.0):
-                continue
-            if best is not None and f_ab.rms_error_N >= best[2].rms_error_N:
-                continue
-            f_b = dg.fit(alone[b.effect].state)   # and the first judged with the second in
-            back = [x for x in dg.candidates(f_b.state, f_b, names_of(a.effect)) if x.effect == a.effect]
-            if back and passes(back[0]):
-                best = (a, b, f_ab)
+        # the second is what the set selection will add after the first (its _next on this library), not just
+        # any candidate that passes the thresholds: the pair recommended is the pair the chain then builds
+        ranked_a = V.rank(e, dg.candidates(f_a.state, f_a, [n for n in lib if n.split("(")[0].strip() != a.effect]),
+                          noise)
+        rec_a = V.recommend(ranked_a, f_a, noise)[0]
+        b = next((c for c in ranked_a if c.effect == rec_a), None)
+        if b is None or b.effect not in alone or not passes(b):
+            continue
+        f_ab = dg.fit(b.state)
+        s_new = np.bincount(e.fold, weights=f_ab.residual * f_ab.residual, minlength=e.K)
+        if (f_ab.implausible or f_ab.rms_error_N > 0.8 * fit.rms_error_N or int(np.sum(s_new < s_old)) < e.K - 1
+                or e.paired_z(fit.residual, f_ab.residual) < 2.0):
+            continue
+        if best is not None and f_ab.rms_error_N >= best[2].rms_error_N:
+            continue
+        f_b = dg.fit(alone[b.effect].state)   # and the first judged with the second in: both are needed
+        back = [x for x in dg.candidates(f_b.state, f_b, names_of(a.effect)) if x.effect == a.effect]
+        if back and passes(back[0]):
+            best = (a, b, f_ab)
     if best is None:
         return None
     a, b, f_ab = best
+    bb = alone[b.effect]
+
+    def alone_text(c):
+        return (f"{c.effect} {max(c.reduction, 0):.0%}" + ("" if c.significant else " (not consistently)")
+                + ("" if c.plausible else f" (with {', '.join(c.implausible)} implausible)"))
+
     return a.effect, (f"add {a.effect}, then {b.effect}: together they cut the held-out error to "
-                      f"{f_ab.rms_error_N:.3g} N ({1 - f_ab.rms_error_N / fit.rms_error_N:.0%} removed, lower in "
-                      f"{e.K - 1} or more of the {e.K} folds), where alone {a.effect} removes "
-                      f"{max(a.reduction, 0):.0%} and {b.effect} {max(alone[b.effect].reduction, 0):.0%}, neither "
-                      "consistently (each stands in for the other in some contacts and fails in others)")
+                      f"{f_ab.rms_error_N:.3g} N ({1 - f_ab.rms_error_N / fit.rms_error_N:.0%} removed overall, "
+                      f"lower in {e.K - 1} or more of the {e.K} folds); alone they remove {alone_text(a)} and "
+                      f"{alone_text(bb)}: each stands in for the other in some contacts and fails in others")
 
 
 DEPTH_LAWS = ("hunt_crossley", "cubic_stiffness")

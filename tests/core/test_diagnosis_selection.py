@@ -96,7 +96,9 @@ def test_two_velocity_effects_that_are_consistent_only_together_are_chosen_as_a_
     assert p["c2"] == pytest.approx(3280.0, rel=0.25)
     assert p["damping"] == pytest.approx(17.8, rel=0.25)
     assert dg.fit.rms_error_N < 1.3 * prep.noise_floor_N
-    # the step that chose the pair says so
+    # the step that chose the pair says so, and its set is the pair
+    assert add[0] == "cubic_stiffness"
     first = D.diagnose(prep, add=["cubic_stiffness"])
     assert first.recommendation in ("coulomb", "quadratic_damping")
-    assert "then" in first.recommendation_text and "together" in first.recommendation_text
+    assert "stands in for the other" in first.recommendation_text, first.recommendation_text
+    assert sorted(first.recommended_set) == ["coulomb", "quadratic_damping"]

@@ -50,11 +50,7 @@ def test_negative_stiffness_or_damping_is_implausible():
     assert m.implausible([0.4, 5.0, 500]) == []
 
 
-def test_a_user_term_is_used_like_a_builtin(monkeypatch):
-    import common.terms as terms
-    # the term must not leak into other tests' default library (a diagnosis test in the same worker found it there)
-    monkeypatch.setattr(terms, "_FACTORIES", dict(terms._FACTORIES))
-
+def test_a_user_term_is_used_like_a_builtin():
     @register("test_user_term")
     def _t():
         return Term(name="test_user_term", params=("u",), units=("N/m²",), symbols=("x²",), meaning="test",
