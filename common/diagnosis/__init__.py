@@ -103,10 +103,10 @@ failing in others) are recommended as a pair when nothing is recommended
 alone and the error is above the noise: each passes the rule with the other
 in (the second being what the selection then adds), and the pair lowers
 the error by ≥ 20 % overall, lower in at least K−1 of K folds
-(``pipeline._joint_pair``). The set selection is stepwise in both directions with a swap step:
-an effect of the set is replaced by the simpler effect nested in it (stribeck
-by coulomb) when the model with it fits as well (the backward rule: ≤ 2 % and
-not significantly worse). Last, a set with a depth law has it replaced by a
+(``pipeline._joint_pair``). The set selection is stepwise in both
+directions with a swap step: an effect of the set is replaced by the
+simpler effect nested in it (stribeck by coulomb) when the model with it
+fits as well (the backward rule: ≤ 2 % and not significantly worse). Last, a set with a depth law has it replaced by a
 free one, a linear spline in the deflection (``pipeline._free_depth_law_wins``):
 when that fits clearly better on held-out data (in K−1 of K folds, the median
 fold 20 % lower in RMS) the object's force law is not in the library (a

@@ -235,11 +235,9 @@ def _joint_pair(dg: Search, fit, ranked, lib, noise, top: int = 3):
     best = None
     for a in picks:
         f_a = dg.fit(a.state)
-        # the second is what the set selection will add after the first (its _next on this library), not just
-        # any candidate that passes the thresholds: the pair recommended is the pair the chain then builds
-        ranked_a = V.rank(e, dg.candidates(f_a.state, f_a, [n for n in lib if n.split("(")[0].strip() != a.effect]),
-                          noise)
-        rec_a = V.recommend(ranked_a, f_a, noise)[0]
+        # the second is what the set selection will add after the first (its _next), not just any candidate that
+        # passes the thresholds: the pair recommended is the pair the chain then builds
+        ranked_a, rec_a = _next(dg, f_a, [a.effect], lib, noise)
         b = next((c for c in ranked_a if c.effect == rec_a), None)
         if b is None or b.effect not in alone or not passes(b):
             continue
