@@ -317,3 +317,44 @@ class BareLoop:
             self.proc.kill()
             self.proc.wait(timeout=5)
         self.proc.stdout.close()
+
+
+# CPU a busy reference loop burns each period, to be at least as busy as a node: the nodes' processes use 20-31 % of
+# a core on a quiet machine with the spin (TELEOP_MEASURED=... {slave,master}_loop.cpu_pct; the slave re-forming
+# its model 50 times a second: 31 %, CI 12-25); at 0.2 ms the reference's own came out 29-37 % quiet, too close;
+# at 0.3 ms, 45-48 %. The tests check that it was
+BUSY_WORK_S = 0.0003
+
+
+class ReferenceLoops:
+    """The two reference loops a node's loop is judged against, beside it in the same window: an idle
+    :class:`BareLoop` and a busy one (``work_s``). Beside other work the fair scheduler wakes the idle one sooner
+    than a node that works in its period (BareLoop's docstring; CI on 12-25: a slave re-forming its model missed
+    38 % of its periods beside an idle reference's 32 %, on a machine that had no time to spare), and what the
+    CPU used does to a loop is not monotonic (half loaded, 12-24: the idle one missed 6.1 %, the busy one 2.9 %,
+    a slave 6.4 %), so a node is held to the worse of the two. ``stop()`` gives both summaries and the worse
+    figures (``missed_pct``, ``p50_ms``, ``max_ms``, and ``cpu_pct``: the busy one's)."""
+
+    def __init__(self, directory: Path, work_s: float = BUSY_WORK_S):
+        self.idle = BareLoop(Path(directory) / "bare.json")
+        try:
+            self.busy = BareLoop(Path(directory) / "busy.json", work_s=work_s)
+        except BaseException:
+            self.idle.kill()
+            raise
+
+    def reset(self) -> None:
+        self.idle.reset()
+        self.busy.reset()
+
+    def stop(self) -> dict:
+        idle, busy = self.idle.stop(), self.busy.stop()
+        worse = {k: max(idle[k] or 0.0, busy[k] or 0.0) for k in ("missed_pct", "p50_ms", "max_ms")}
+        return {"idle": idle, "busy": busy, **worse, "cpu_pct": busy["cpu_pct"] or 0.0}
+
+    def kill(self) -> None:
+        for loop in (self.idle, self.busy):
+            try:
+                loop.kill()
+            except Exception:  # pragma: no cover - still kill the other
+                pass

@@ -21,7 +21,8 @@ import time
 import pytest
 
 from common import wire
-from tests.helpers.faults import BareLoop, Commander, Node, Tap, ep, free_ports, measured, nodes, robot_id, rss_mib, wait_until
+from tests.helpers.faults import (BareLoop, Commander, Node, ReferenceLoops, Tap, ep, free_ports, measured, nodes,
+                                  robot_id, rss_mib, wait_until)
 from tests.helpers.nodes import ROOT, read_json
 
 zenoh = pytest.importorskip("zenoh")
@@ -253,29 +254,31 @@ def test_fifty_model_changes_a_second_do_not_make_the_slave_miss_periods(tmp_pat
         ns.append(cmdr)
         assert wait_until(lambda: (m := tap.last()) is not None and m["in_contact"], 30.0)
         time.sleep(2.5)  # 1500 samples in contact: a full raw window, the costliest re-forming
-        bare = BareLoop(tmp_path / "bare.json")
-        ns.append(bare)
+        refs = ReferenceLoops(tmp_path)
+        ns.append(refs)
         time.sleep(0.5)
-        slave.signal(signal.SIGUSR1)
-        bare.reset()
+        slave.signal(signal.SIGUSR1)  # the slave's loop statistics and the references' from here to the end
+        refs.reset()
         pub = tap.session.declare_publisher(wire.key(robot, "model"), congestion_control=zenoh.CongestionControl.BLOCK)
         t0, k = time.monotonic(), 0
         while time.monotonic() < t0 + window_s:
             k += 1
             pub.put(wire.encode("model", seq=k, t=float(k), model_id=k, terms=EIGHT[k % 2]))
             time.sleep(max(0.0, t0 + k / 50.0 - time.monotonic()))
-        b = bare.stop()
         time.sleep(MODEL_MIN_INTERVAL_S + 0.5)  # the newest one is applied
         params = tap.last("params")
+        ref = refs.stop()
         cmdr.stop()
         assert slave.interrupt() == 0
     st = read_json(tmp_path / "slave.json")
     loop = st["loop"]
     applied = len(slave.lines(": model "))
-    measured("model-changes", offered=k, applied=applied, slave_loop=loop, bare_loop=b, gate=st["model_changes"])
+    measured("model-changes", offered=k, applied=applied, slave_loop=loop, bare_loop=ref["idle"],
+             busy_loop=ref["busy"], gate=st["model_changes"])
     assert k >= 0.9 * 50 * window_s
     assert applied <= window_s / MODEL_MIN_INTERVAL_S + 2, applied  # at most one a second
     assert params["model_id"] == k  # the newest one was applied in the end
-    # 50 changes/s made the slave miss 34 % of its periods: now at most 3 points more than the bare loop beside it
-    # (one re-forming a second, ~17 ms, costs 1.7 %)
-    assert loop["missed_pct"] <= b["missed_pct"] + 3.0, (loop, b)
+    # 50 changes/s made the slave miss 34 % of its periods: now at most 3 points more than the worse of the
+    # reference loops beside it (one re-forming a second, ~17 ms, costs 1.7 %), the busy one at least as busy as it
+    assert ref["cpu_pct"] >= loop["cpu_pct"], (loop, ref)
+    assert loop["missed_pct"] <= ref["missed_pct"] + 3.0, (loop, ref)

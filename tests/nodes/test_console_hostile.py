@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from tests.helpers.faults import BareLoop, Node, measured, nodes, robot_id, wait_until
+from tests.helpers.faults import Node, ReferenceLoops, measured, nodes, robot_id, wait_until
 from tests.helpers.nodes import ROOT
 
 pytestmark = pytest.mark.network
@@ -214,24 +214,26 @@ def test_a_hundred_event_stream_clients_do_not_make_the_master_loop_miss_periods
         ns.append(m)
         m.wait_for("console on ")
         port = int(m.lines("console on ")[0].split("127.0.0.1:")[1].split("/")[0])
-        bare = BareLoop(tmp_path / "bare.json")
-        ns.append(bare)
+        refs = ReferenceLoops(tmp_path)
+        ns.append(refs)
         cl = subprocess.Popen([sys.executable, "-c", SSE_CLIENTS, str(port), "100"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True)
         try:
             streams = int(cl.stdout.readline().split()[1])
             m.signal(signal.SIGUSR1)
-            bare.reset()
+            refs.reset()
             time.sleep(6.0)
             c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
             c.request("GET", "/api/loop", headers={"Host": f"127.0.0.1:{port}"})
             loop = json.loads(c.getresponse().read())
             c.close()
-            b = bare.stop()
+            ref = refs.stop()
         finally:
             cl.kill()
             cl.wait()
-    measured("console-100-sse", streams_served=streams, master_loop=loop, bare_loop=b)
+    measured("console-100-sse", streams_served=streams, master_loop=loop, bare_loop=ref["idle"], busy_loop=ref["busy"])
     assert streams == 8
-    # a 1 kHz loop on this shared machine misses some periods by itself: the bare loop beside it is the reference
-    assert loop["missed_pct"] <= b["missed_pct"] + 2.0, (loop, b)
+    # a 1 kHz loop on this shared machine misses some periods by itself: the worse of the reference loops beside it
+    # (tests.helpers.faults.ReferenceLoops; the busy one at least as busy as the master) is the reference
+    assert ref["cpu_pct"] >= loop["cpu_pct"], (loop, ref)
+    assert loop["missed_pct"] <= ref["missed_pct"] + 2.0, (loop, ref)

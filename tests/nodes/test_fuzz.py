@@ -48,7 +48,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from common import wire
-from tests.helpers.faults import BareLoop, Node, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
+from tests.helpers.faults import Node, ReferenceLoops, Tap, ep, free_ports, measured, nodes, robot_id, wait_until
 from tests.helpers.nodes import read_json
 
 zenoh = pytest.importorskip("zenoh")
@@ -58,10 +58,6 @@ pytestmark = pytest.mark.network
 N_TOTAL = int(os.environ.get("TELEOP_FUZZ_N", "100000"))
 RATE_HZ = 6_000       # payloads per second, both sessions together (the nodes' inboxes absorb ~50 000/s)
 VIA_NETEM = 0.1       # the share that crosses netem's forwarding loop
-# CPU a reference loop burns each period to be at least as busy as the flooded nodes: their processes used 8-13 %
-# of a core over the flood beside 2 hogs, 20-28 % on a quiet machine with the spin (TELEOP_MEASURED=...
-# {slave,master}_loop.cpu_pct); at 0.2 ms the reference's own came out 29-37 % quiet, too close: the test checks it
-BUSY_WORK_S = 0.0003
 P50_SLACK_MS = 0.5      # see the median wake-up check
 LOSSY = {"cmd", "state", "frame"}  # what netem forwards with congestion control drop
 SEED_BATCH = 40       # hypothesis draws this many broken messages per example
@@ -273,13 +269,11 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
         side_of.update({("netem", k): fz_m if k in SLAVE_KEYS else fz_s for k in SHARE})
         pubs = {pk: t.session.declare_publisher(wire.key(robot, pk[1]), congestion_control=block)
                 for pk, t in side_of.items()}
-        bare = BareLoop(tmp_path / "bare.json")  # what the machine's load alone does to a 1 kHz loop meanwhile
-        ns.append(bare)
-        busy = BareLoop(tmp_path / "busy.json", work_s=BUSY_WORK_S)  # and to one at least as busy as the nodes
-        ns.append(busy)
+        refs = ReferenceLoops(tmp_path)  # what the machine's load alone does to a 1 kHz loop meanwhile, idle or busy
+        ns.append(refs)
         assert wait_until(lambda: (m := fz_s.last()) is not None and m["watchdog"] == "ok", 30.0)
         time.sleep(3.0)  # all paths up (netem's tokens mirrored, the master hearing states); 3 status windows
-        for n in (slave, master, bare, busy):  # loop statistics from here: the fuzz window
+        for n in (slave, master, refs):  # loop statistics from here: the fuzz window
             n.signal(signal.SIGUSR1) if isinstance(n, Node) else n.reset()
         t_slave0 = _loop_windows(slave)[-1][0] if _loop_windows(slave) else 0.0
         path_rng = random.Random(1)
@@ -299,7 +293,8 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
         for n in (slave, netem, master):
             assert n.alive(), n.text()[-2000:]
         windows = _loop_windows(slave)
-        bare_loop, busy_loop = bare.stop(), busy.stop()
+        ref = refs.stop()
+        bare_loop, busy_loop = ref["idle"], ref["busy"]
         assert master.interrupt() == 0
         assert netem.interrupt() == 0
         assert slave.interrupt() == 0
@@ -348,14 +343,12 @@ def test_over_100000_malformed_messages_on_every_key_are_all_rejected_and_counte
     # periods than reference 1 kHz loops (no messages) running beside it on this machine at the same time, and it
     # wakes up on time in the median (a missed period is caught up, not skipped: the arm's simulation and the filters
     # see every period). The reference burns at least as much CPU in its period as the node does: beside other work an
-    # idle loop is woken sooner than a working one (BareLoop's docstring; make test on 12-24 failed on that, not on a
-    # node), and it really was as busy as each node (a stall still shows: it misses periods the reference does not):
+    # idle loop is woken sooner than a working one (ReferenceLoops' docstring; make test on 12-24 failed on that, not
+    # on a node), and it really was as busy as each node (a stall still shows: it misses periods the reference does
+    # not). The two references bracket the nodes' CPU and a node is held to the worse of the two:
     loop, mloop = ss["loop"], ms["loop"]
-    assert busy_loop["cpu_pct"] >= max(loop["cpu_pct"], mloop["cpu_pct"]), (loop, mloop, busy_loop)
-    # the two references bracket the nodes' CPU, and what that does to a loop is not monotonic (half loaded, 12-24:
-    # the idle one missed 6.1 %, the busy one 2.9 %, the slave 6.4 %), so a node is held to the worse of the two
-    ref_missed = max(busy_loop["missed_pct"], bare_loop["missed_pct"])
-    ref_p50 = max(busy_loop["p50_ms"] or 0.0, bare_loop["p50_ms"] or 0.0)
+    assert ref["cpu_pct"] >= max(loop["cpu_pct"], mloop["cpu_pct"]), (loop, mloop, busy_loop)
+    ref_missed, ref_p50 = ref["missed_pct"], ref["p50_ms"]
     before = [m for t, m in windows if t <= t_slave0][-3:]
     base_pct = 100.0 * sum(before) / (1000.0 * len(before)) if before else 0.0
     assert loop["missed_pct"] <= ref_missed + 5.0, (loop, busy_loop, bare_loop)
