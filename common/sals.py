@@ -72,6 +72,7 @@ __all__ = [
     "PYTHON_PATH_MAX_TERMS",
     "RawWindow",
     "SlidingLeastSquares",
+    "SumBuild",
     "default_resum_period",
     "paper_row",
     "paper_rows",
@@ -420,39 +421,33 @@ class SlidingLeastSquares:
         which becomes large relative to a cross-term that later cancels
         towards zero.  Called automatically every ``resum_every`` updates.
         """
-        z = self._ring[: self._count]
-        sums = []
-        rests = []
-        for i, j in self._pairs:
-            terms = (z[:, i] * z[:, j]).tolist()
-            total = math.fsum(terms)
-            terms.append(-total)
-            sums.append(total)
-            rests.append(math.fsum(terms))
-        if self._python_path:
-            self._s = sums
-            self._e = rests
-        else:
-            self._s = np.array(sums)
-            self._e = np.array(rests)
-        self._since_resum = 0
-        self._version += 1
+        SumBuild(self).step()
 
     # ----------------------------------------------------------- construction
 
     @classmethod
-    def from_samples(
+    def from_samples(cls, rows, f, window: int, **kwargs) -> "SlidingLeastSquares":
+        """Build the state reached by ``update(rows[i], f[i])`` for all i, at once
+        (``rows`` (n, p), ``f`` (n,), as :meth:`build_from_samples` takes them).
+
+        Only the last ``window`` samples are kept; the sums are formed exactly
+        (``math.fsum``).  ``kwargs`` go to the constructor.
+        """
+        build = cls.build_from_samples(rows, f, window, **kwargs)
+        build.step()
+        return build.result
+
+    @classmethod
+    def build_from_samples(
         cls,
         rows: np.ndarray | Sequence[Sequence[float]],
         f: np.ndarray | Sequence[float],
         window: int,
         **kwargs,
-    ) -> "SlidingLeastSquares":
-        """Build the state reached by ``update(rows[i], f[i])`` for all i, at once.
-
-        Only the last ``window`` samples are kept; the sums are formed exactly
-        (``math.fsum``).  ``kwargs`` go to the constructor.
-        """
+    ) -> "SumBuild":
+        """:meth:`from_samples` a few sums at a time: the samples are checked
+        and stored now, the exact sums formed by :meth:`SumBuild.step` (a
+        servo thread spreads them over its periods; O(N) per sum)."""
         z_rows = np.asarray(rows, dtype=float)
         z_f = np.asarray(f, dtype=float)
         if z_rows.ndim != 2 or z_f.shape != (z_rows.shape[0],):
@@ -480,8 +475,7 @@ class SlidingLeastSquares:
         obj._count = keep
         obj._head = keep % obj._window
         obj._n_updates = n
-        obj.resum()
-        return obj
+        return SumBuild(obj)
 
     @classmethod
     def from_raw(
@@ -619,6 +613,68 @@ class SlidingLeastSquares:
         if self._last_valid is None:
             return []
         return plausibility(names, self._last_valid, nonneg_names)
+
+
+class SumBuild:
+    """The exact window sums of a :class:`SlidingLeastSquares` formed from its
+    ring buffer, a few at a time (``resum``, ``from_samples``).
+
+    Each sum is the correctly rounded ``math.fsum`` of its products plus the
+    rounded remainder (see :meth:`SlidingLeastSquares.resum`); the sums are
+    installed together when the last one is formed, so the estimator is
+    never seen with a mix of old and new sums. The ring must not change
+    while a build is under way: ``result`` is the estimator, once ``done``.
+    """
+
+    __slots__ = ("_obj", "_next", "_sums", "_rests")
+
+    def __init__(self, obj: SlidingLeastSquares) -> None:
+        self._obj = obj
+        self._next = 0
+        self._sums: list[float] = []
+        self._rests: list[float] = []
+
+    @property
+    def done(self) -> bool:
+        return self._next >= len(self._obj._pairs)
+
+    @property
+    def n_samples(self) -> int:
+        """Samples each sum runs over (its cost, O(n) per sum)."""
+        return self._obj._count
+
+    @property
+    def result(self) -> SlidingLeastSquares:
+        if not self.done:
+            raise RuntimeError("the sums are not formed yet: call step() until it returns True")
+        return self._obj
+
+    def step(self, max_sums: int | None = None) -> bool:
+        """Form up to ``max_sums`` more sums (all that are left: None); True once all are formed."""
+        obj = self._obj
+        pairs = obj._pairs
+        if self.done:
+            return True
+        stop = len(pairs) if max_sums is None else min(len(pairs), self._next + max(1, int(max_sums)))
+        z = obj._ring[: obj._count]
+        for i, j in pairs[self._next:stop]:
+            terms = (z[:, i] * z[:, j]).tolist()
+            total = math.fsum(terms)
+            terms.append(-total)
+            self._sums.append(total)
+            self._rests.append(math.fsum(terms))
+        self._next = stop
+        if not self.done:
+            return False
+        if obj._python_path:
+            obj._s = self._sums
+            obj._e = self._rests
+        else:
+            obj._s = np.array(self._sums)
+            obj._e = np.array(self._rests)
+        obj._since_resum = 0
+        obj._version += 1
+        return True
 
 
 class RawWindow:

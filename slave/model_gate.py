@@ -1,8 +1,10 @@
 """How often the slave may change its model (issue 13, item 10). Functional core: time is an argument.
 
 A model change re-forms the slave's estimator from its raw window on the
-servo thread: 17 ms for six terms over a 1500-sample window, so fifty
-changes a second made the slave miss a third of its periods. Real changes
+servo thread: 17 ms for six terms over a 1500-sample window when it was done
+at once, so fifty changes a second made the slave miss a third of its
+periods (it is now spread over ~30 periods, ``SlaveController.set_model``,
+and still costs ~1 ms in the period it starts). Real changes
 are rare (the operator adds an effect on the console; the master publishes
 its model once a second, the same one, which costs nothing to refuse). So
 the slave applies at most one change every ``min_interval_s``: a model that

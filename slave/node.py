@@ -241,6 +241,7 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
         who = f"slave {robot}"
         encode = wire.encode
         t = 0.0
+        switches_seen = slave.model_switches
         for t in rt.ticks(loop, stop):
             # ---- the master's liveliness first: a restarted master's commands start at seq 0 ----
             for _t, _k, up in masters.drain():
@@ -281,14 +282,16 @@ def serve(hw: Hardware, slave: SlaveController, conf: zenoh.Config, opts: SlaveO
                     if line:
                         rt.log(f"{who}: {line}")
             model_msg = model_gate.take(t)
-            if model_msg is not None and (model_msg["model_id"] > slave.model_id or model_msg["renumbered"]):
-                slave.set_model(model_msg["model"], model_msg["model_id"])
+            if model_msg is not None and (model_msg["model_id"] > slave.model_id_target or model_msg["renumbered"]):
+                slave.set_model(model_msg["model"], model_msg["model_id"])  # formed over the next periods
                 model_gate.applied(t)
-                rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
             # ---- one servo period ----
             reading = hw.read(t)
             motor = slave.step(t, reading)
             hw.write(t, motor)
+            if slave.model_switches != switches_seen:  # a model change took effect in this period
+                switches_seen = slave.model_switches
+                rt.log(f"slave {robot}: model {slave.model_id}: {', '.join(slave.model.specs)}")
             # ---- messages out ----
             if t + 1e-9 >= next_state_t:
                 st = slave.state_fields(t)

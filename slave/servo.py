@@ -55,6 +55,10 @@ from common import semantic
 from common.control import ServoLaw, ServoParams
 from common.filters import MatchedDerivativeFilter
 from common.sals import SlidingLeastSquares
+
+# products a model change sums per servo period (set_model): 2 of the 55 sums of eight terms over a 1500-sample
+# window, ~0.3 ms of the 1 ms period here
+MODEL_BUILD_PRODUCTS = 3000
 from common.terms import Model
 
 from .contact import ContactDetector, ContactParams
@@ -117,6 +121,9 @@ class SlaveController:
         # raw (filtered) samples of the SALS window, kept so a new term set can be
         # summed at once when the model changes (diagnosis issue, live path)
         self._raw: deque = deque(maxlen=sp.window)
+        self._raw_total = 0  # samples ever appended to _raw
+        self._model_build = None  # (model, model_id, SumBuild, _raw_total when it started): a change under way
+        self.model_switches = 0
         self.model_id = 0
         self.model_error = ""
         self._accepted: dict[str, float] = {}  # last accepted value of each parameter, by name
@@ -178,17 +185,56 @@ class SlaveController:
 
     # ---- model ----------------------------------------------------------------
     def set_model(self, model: Model, model_id: int) -> None:
-        """Switch SALS to a new term set without waiting a whole window."""
-        self.model = model
-        self.model_id = model_id
+        """Switch SALS to a new term set without waiting a whole window: its sums are formed from the raw window.
+
+        Formed all at once that took 17 ms of the servo period for eight terms over a full window (a stall that a
+        busy machine turned into ~200 missed periods while the loop caught up, CI 12-25), so they are formed a few
+        sums a period (:data:`MODEL_BUILD_PRODUCTS` products; ~30 periods for eight terms) while the current model
+        goes on, and the model switches in the period its last sum is formed, with the samples that came
+        meanwhile added (the state ``from_samples`` gives at once). With no raw window yet it switches now. A
+        newer ``set_model`` replaces one still forming."""
         sp = self.p.sals
         if self._raw:
             raw = np.asarray(self._raw, dtype=float)
             rows = model.regressors(raw[:, 0], raw[:, 1], raw[:, 2])
-            self.sals = SlidingLeastSquares.from_samples(rows, raw[:, 3], sp.window, cond_limit=sp.cond_limit)
+            build = SlidingLeastSquares.build_from_samples(rows, raw[:, 3], sp.window, cond_limit=sp.cond_limit)
+            self._model_build = (model, int(model_id), build, self._raw_total)
         else:
-            self.sals = SlidingLeastSquares(model.n_params, sp.window, cond_limit=sp.cond_limit)
+            self._model_build = None
+            self._switch_model(model, model_id, SlidingLeastSquares(model.n_params, sp.window,
+                                                                     cond_limit=sp.cond_limit))
+
+    @property
+    def model_forming(self) -> bool:
+        """A model change is under way (its sums are being formed)."""
+        return self._model_build is not None
+
+    @property
+    def model_id_target(self) -> int:
+        """The id of the model being formed, else of the current one: what a newer model must be newer than."""
+        return self._model_build[1] if self._model_build is not None else self.model_id
+
+    def _switch_model(self, model: Model, model_id: int, sals: SlidingLeastSquares) -> None:
+        self.model = model
+        self.model_id = int(model_id)
+        self.sals = sals
         self._params_dirty = True
+        self.model_switches += 1
+
+    def _form_model(self) -> None:
+        """One period's share of a model change (``set_model``)."""
+        model, model_id, build, n0 = self._model_build
+        if not build.step(max(1, MODEL_BUILD_PRODUCTS // max(1, build.n_samples))):
+            return
+        sals = build.result
+        new = self._raw_total - n0
+        if new >= len(self._raw):  # more samples came than the window holds (a tiny window): form it again
+            self.set_model(model, model_id)
+            return
+        self._model_build = None
+        for xe, xd, xdd, ff in list(self._raw)[len(self._raw) - new:]:
+            sals.update(model.row(xe, xd, xdd), ff)
+        self._switch_model(model, model_id, sals)
 
     def screen_model(self, t_s: float, msg: dict) -> Model | None:
         """Check a decoded ``model`` message when it arrives: the new ``Model`` to apply, or None (not newer than
@@ -203,8 +249,8 @@ class SlaveController:
             # with their own --model, or their scenario's model at id 0, both number from the start)
             self._model_renumber = False
             self._model_guard.reset()
-            self.model_renumbered = mid <= self.model_id
-        elif mid <= self.model_id:
+            self.model_renumbered = mid <= self.model_id_target
+        elif mid <= self.model_id_target:
             if self._model_renumber:
                 self._model_renumber = False  # the restarted master announced the model already estimated
             resync = self._model_guard.older(t_s, mid)
@@ -364,6 +410,8 @@ class SlaveController:
     # ---- servo period -----------------------------------------------------------
     def step(self, t_s: float, reading: SensorReading) -> float:
         """One servo period: reading in, motor force (N) out."""
+        if self._model_build is not None:
+            self._form_model()
         x = reading.position_m
         f_raw = reading.force_N
         finite = math.isfinite(x) and math.isfinite(f_raw)
@@ -434,6 +482,7 @@ class SlaveController:
             if self._run > self._lag_n + self._settle_n and c.contact_position_m is not None:
                 xe = xf - c.contact_position_m
                 self._raw.append((xe, xd, xdd, ff))
+                self._raw_total += 1
                 self.sals.update(self.model.row(xe, xd, xdd), ff)
                 self.sals_samples += 1
                 self._params_dirty = True

@@ -467,6 +467,23 @@ def test_from_samples_equals_incremental_updates_and_keeps_sliding_correctly(n):
         np.testing.assert_allclose(est.estimate(), lstsq(rows[-window:], f[-window:]), rtol=1e-9)
 
 
+def test_sums_formed_a_few_at_a_time_equal_those_formed_at_once_and_are_installed_together():
+    window = 64
+    rows, f = realistic(200, seed=11)
+    at_once = SlidingLeastSquares.from_samples(rows, f, window)
+    build = SlidingLeastSquares.build_from_samples(rows, f, window)
+    with pytest.raises(RuntimeError, match="not formed yet"):
+        build.result
+    steps = 1
+    while not build.step(2):  # 10 sums for 3 terms: 2, 2, 2, 2, then the last 2
+        steps += 1
+        assert build._obj.normal_equations()[0].sum() == 0.0  # nothing installed before the last sum
+    assert steps == 5 and build.done and build.step(2)
+    for u, v in zip(build.result.normal_equations(), at_once.normal_equations()):
+        assert np.array_equal(u, v)
+    np.testing.assert_array_equal(build.result.estimate(), at_once.estimate())
+
+
 def test_raw_window_keeps_the_last_samples_oldest_first_and_rejects_nan():
     raw = RawWindow(3)
     for i in range(5):

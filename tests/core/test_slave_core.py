@@ -220,7 +220,16 @@ def test_a_recontact_while_retreating_does_not_relocate_the_object():
     assert det.episodes == 2 and det.contact_position_m == cp
 
 
-def test_a_model_change_forms_the_new_sums_at_once_from_the_window_samples():
+def _step_until_formed(s, t, reading, most=200):
+    """Servo periods until a model change has taken effect; how many it took."""
+    for k in range(1, most + 1):
+        s.step(t + k * DT, reading(t + k * DT))
+        if not s.model_forming:
+            return k
+    raise AssertionError(f"the model change did not take effect in {most} periods")
+
+
+def test_a_model_change_forms_the_new_sums_from_the_window_samples():
     s = _slave()
     rng = np.random.default_rng(0)
     for i in range(300):
@@ -228,13 +237,65 @@ def test_a_model_change_forms_the_new_sums_at_once_from_the_window_samples():
         f = 0.4 * xdd + 5 * xd + 500 * xe + 1.5 * np.tanh(xd / 0.002)
         s._raw.append((xe, xd, xdd, f))
     assert s.on_model(0.0, {"model_id": 1, "terms": ["mass", "damping", "stiffness", "coulomb"]})
+    # formed over the next periods (free motion here: no sample joins the window meanwhile)
+    assert s.model_forming and s.model_id == 0
+    assert _step_until_formed(s, 0.0, _reading) >= 2
+    assert s.model_id == 1 and s.model.names == ["mass", "damping", "stiffness", "coulomb"]
     assert s.sals.n_samples == 300
     A, C, _ = s.sals.normal_equations()
     np.testing.assert_allclose(np.linalg.solve(A, C), [0.4, 5, 500, 1.5], rtol=1e-6)
     # an unknown term keeps the current model and says why
-    assert not s.on_model(0.0, {"model_id": 2, "terms": ["mass", "no_such_term"]})
+    assert not s.on_model(1.0, {"model_id": 2, "terms": ["mass", "no_such_term"]})
     assert s.model.names == ["mass", "damping", "stiffness", "coulomb"]
     assert "no_such_term" in s.final_params()["reason"]
+
+
+def _pressing(x_c=0.05, k=500.0, b=5.0):
+    """A reading of a spring-damper pressed by a slow sine from 0.2 s on (the force step gives the contact)."""
+    def reading(t):
+        if t < 0.2:
+            return SensorReading(t, x_c - 0.002, 0.0)
+        w = 2 * math.pi * 0.7
+        x = x_c + 0.004 + 0.003 * math.sin(w * (t - 0.2))
+        return SensorReading(t, x, k * (x - x_c) + b * 0.003 * w * math.cos(w * (t - 0.2)))
+    return reading
+
+
+def test_a_model_change_in_contact_costs_the_servo_a_bounded_share_of_each_period_and_keeps_every_sample():
+    """The sums of a new model are formed a few per period while samples keep coming; the estimator it switches
+    to is the one formed at once from the window then (no sample lost or counted twice), and no period forms
+    more than its share (MODEL_BUILD_PRODUCTS products)."""
+    from common.sals import SlidingLeastSquares
+    from slave.servo import MODEL_BUILD_PRODUCTS
+
+    s = _slave()
+    reading = _pressing()
+    t = 0.0
+    for k in range(2500):   # in contact: the raw window fills
+        t = k * DT
+        s.step(t, reading(t))
+    assert len(s._raw) == s.p.sals.window and s.sals.n_samples == s.p.sals.window
+    terms = ["mass", "damping", "stiffness", "coulomb", "hunt_crossley", "preload", "quadratic_damping",
+             "cubic_stiffness"]
+    before = s.sals_samples
+    assert s.on_model(t, {"model_id": 1, "terms": terms})
+    periods = _step_until_formed(s, t, reading)
+    came = s.sals_samples - before
+    assert came == periods  # samples joined the window while the sums were formed, one a period
+    n_sums = (s.model.n_params + 1) * (s.model.n_params + 2) // 2
+    per_period = max(1, MODEL_BUILD_PRODUCTS // s.p.sals.window)
+    assert periods == math.ceil(n_sums / per_period), (periods, n_sums, per_period)
+    raw = np.asarray(s._raw)
+    ref = SlidingLeastSquares.from_samples(s.model.regressors(raw[:, 0], raw[:, 1], raw[:, 2]), raw[:, 3],
+                                           s.p.sals.window, cond_limit=s.p.sals.cond_limit)
+    for u, v in zip(s.sals.normal_equations(), ref.normal_equations()):
+        np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-300)
+    assert s.sals.n_samples == ref.n_samples == s.p.sals.window
+    # a newer change while one is forming replaces it
+    assert s.on_model(t + 1.0, {"model_id": 2, "terms": ["mass", "damping", "stiffness"]})
+    assert s.on_model(t + 1.001, {"model_id": 3, "terms": ["mass", "damping", "stiffness", "coulomb"]})
+    _step_until_formed(s, t + 1.001, reading)
+    assert s.model_id == 3 and s.model.names == ["mass", "damping", "stiffness", "coulomb"]
 
 
 def test_a_non_finite_reading_never_leaves_the_slave_and_stops_motion():

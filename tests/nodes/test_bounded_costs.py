@@ -21,7 +21,7 @@ import time
 import pytest
 
 from common import wire
-from tests.helpers.faults import (BareLoop, Commander, Node, ReferenceLoops, Tap, ep, free_ports, measured, nodes,
+from tests.helpers.faults import (BareLoop, Commander, Node, Tap, ep, free_ports, measured, nodes,
                                   robot_id, rss_mib, wait_until)
 from tests.helpers.nodes import ROOT, read_json
 
@@ -240,45 +240,57 @@ EIGHT = [["mass", "damping", "stiffness", "coulomb", "hunt_crossley", "preload",
 def test_fifty_model_changes_a_second_do_not_make_the_slave_miss_periods(tmp_path):
     from slave.model_gate import MODEL_MIN_INTERVAL_S
 
-    (pa,) = free_ports(1)
-    robot = robot_id("mc")
+    # two slaves side by side, the same commands, both pressing the object; only the first gets the flood of model
+    # changes. The second is the reference: a node as busy as it in every other way (Zenoh's threads, the servo,
+    # SALS, the recording) on the same machine at the same time; a loop that does nothing, or one that burns a
+    # fixed CPU time, is not (CI 12-25: the slave missed 38 % of its periods beside an idle loop's 32 %; here, one
+    # CPU hog beside: 16.5 % against an idle loop's 10.8 % and a busy one's 4.1 %)
+    pa, pb = free_ports(2)
+    robot, robot_ref = robot_id("mc"), robot_id("mcref")
     window_s = 6.0
     with nodes() as ns:
-        slave = Node("slave", ["--robot", robot, "--listen", ep(pa), "--status-every", "0", "--stats",
-                               str(tmp_path / "slave.json")], tmp_path)
-        ns.append(slave)
-        slave.wait_for("running")
-        tap = Tap(robot, connect=[ep(pa)], channels=("state", "params"))
-        ns.append(tap)
-        cmdr = Commander(tap.session, robot, _probing)
-        ns.append(cmdr)
-        assert wait_until(lambda: (m := tap.last()) is not None and m["in_contact"], 30.0)
-        time.sleep(2.5)  # 1500 samples in contact: a full raw window, the costliest re-forming
-        refs = ReferenceLoops(tmp_path)
-        ns.append(refs)
-        time.sleep(0.5)
-        slave.signal(signal.SIGUSR1)  # the slave's loop statistics and the references' from here to the end
-        refs.reset()
-        pub = tap.session.declare_publisher(wire.key(robot, "model"), congestion_control=zenoh.CongestionControl.BLOCK)
+        slaves, taps, cmdrs = [], [], []
+        for name, rb, port in (("slave", robot, pa), ("slave_ref", robot_ref, pb)):
+            sl = Node("slave", ["--robot", rb, "--listen", ep(port), "--status-every", "0", "--stats",
+                                str(tmp_path / f"{name}.json")], tmp_path, name=name)
+            ns.append(sl)
+            slaves.append(sl)
+        for sl, rb, port in zip(slaves, (robot, robot_ref), (pa, pb)):
+            sl.wait_for("running")
+            tap = Tap(rb, connect=[ep(port)], channels=("state", "params"))
+            ns.append(tap)
+            taps.append(tap)
+            cmdr = Commander(tap.session, rb, _probing)
+            ns.append(cmdr)
+            cmdrs.append(cmdr)
+        for tap in taps:
+            assert wait_until(lambda: (m := tap.last()) is not None and m["in_contact"], 30.0)
+        time.sleep(3.0)  # 1500 samples in contact: a full raw window, the costliest re-forming
+        for sl in slaves:
+            sl.signal(signal.SIGUSR1)  # the slaves' loop statistics from here to the end
+        pub = taps[0].session.declare_publisher(wire.key(robot, "model"),
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
         t0, k = time.monotonic(), 0
         while time.monotonic() < t0 + window_s:
             k += 1
             pub.put(wire.encode("model", seq=k, t=float(k), model_id=k, terms=EIGHT[k % 2]))
             time.sleep(max(0.0, t0 + k / 50.0 - time.monotonic()))
         time.sleep(MODEL_MIN_INTERVAL_S + 0.5)  # the newest one is applied
-        params = tap.last("params")
-        ref = refs.stop()
-        cmdr.stop()
-        assert slave.interrupt() == 0
-    st = read_json(tmp_path / "slave.json")
-    loop = st["loop"]
-    applied = len(slave.lines(": model "))
-    measured("model-changes", offered=k, applied=applied, slave_loop=loop, bare_loop=ref["idle"],
-             busy_loop=ref["busy"], gate=st["model_changes"])
+        params = taps[0].last("params")
+        for c in cmdrs:
+            c.stop()
+        for sl in slaves:
+            assert sl.interrupt() == 0
+    st, st_ref = read_json(tmp_path / "slave.json"), read_json(tmp_path / "slave_ref.json")
+    loop, ref = st["loop"], st_ref["loop"]
+    applied = len(slaves[0].lines(": model "))
+    measured("model-changes", offered=k, applied=applied, slave_loop=loop, reference_slave_loop=ref,
+             gate=st["model_changes"])
     assert k >= 0.9 * 50 * window_s
     assert applied <= window_s / MODEL_MIN_INTERVAL_S + 2, applied  # at most one a second
     assert params["model_id"] == k  # the newest one was applied in the end
-    # 50 changes/s made the slave miss 34 % of its periods: now at most 3 points more than the worse of the
-    # reference loops beside it (one re-forming a second, ~17 ms, costs 1.7 %), the busy one at least as busy as it
-    assert ref["cpu_pct"] >= loop["cpu_pct"], (loop, ref)
+    assert st_ref["counts"]["model_rx"] == 0 and len(slaves[1].lines(": model ")) == 0
+    # 50 changes/s made the slave miss 34 % of its periods: now at most 3 points more than the slave beside it that
+    # gets none (one change a second; formed at once, ~17 ms, it cost 1.7 %, and on a busy machine far more while
+    # the loop caught up; now ~0.3 ms a period over ~30 periods and ~1 ms in the first)
     assert loop["missed_pct"] <= ref["missed_pct"] + 3.0, (loop, ref)

@@ -75,7 +75,8 @@ def test_beyond_loopback_every_request_needs_the_token_and_an_allowed_host_and_o
         assert st == 200 and f"/static/console.js?token={tok}".encode() in page
         assert _req(P, "GET", f"/static/console.js?token={tok}", good)[0] == 200
         assert _req(P, "GET", "/api/state", good, {"X-Teleop-Token": tok})[0] == 200
-        assert _req(P, "GET", "/api/state", good, {"X-Teleop-Token": tok[:-1] + "x"})[0] == 401
+        wrong = tok[:-1] + ("y" if tok.endswith("x") else "x")  # one character off (the token may end in x: 1 in 64)
+        assert _req(P, "GET", "/api/state", good, {"X-Teleop-Token": wrong})[0] == 401
         # DNS rebinding: the attacker's page sends its own name as Host and as Origin -- refused even with the token
         assert _req(P, "GET", f"/api/state?token={tok}", evil)[0] == 421
         assert _post(P, "/api/model", evil, {"add": "coulomb"}, {"Origin": f"http://{evil}",
