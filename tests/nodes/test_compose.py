@@ -496,11 +496,16 @@ def _check_against_demo(m: dict, demo_reference) -> None:
     demo, sim = demo_reference
     # the containers ran the scenario: contact reached and evaluated, the delay netem's, the model identified
     assert m["first_contact_t_cmd_s"] is not None and m["evaluated_s"] > 5.0
-    assert 2 * RUN_DELAY_S <= m["demo"]["rtt_s_median"] < 2 * RUN_DELAY_S + 0.01
+    # the round trip beyond netem's two delays is the loops' phases and the state period (10 ms): a few ms on a quiet
+    # machine, and a busy one stretches it in the containers and on the host alike (make test-loaded 12-25: 11.4 ms
+    # in both compose runs), so it is held to 10 ms or twice the host demo's of this session, + 5 ms
+    over, over_demo = m["demo"]["rtt_s_median"] - 2 * RUN_DELAY_S, demo["demo"]["rtt_s_median"] - 2 * RUN_DELAY_S
+    assert 0.0 <= over < max(0.010, 2 * over_demo + 0.005), (over, over_demo)
     assert abs(m["params"]["stiffness"] - m["truth"]["stiffness"]) < 0.05 * m["truth"]["stiffness"]
     assert m["demo"]["commands_received"] > 0.9 * m["demo"]["commands_sent"]
     fe, fd, fs = m["force_rms_error_N"], demo["force_rms_error_N"], sim["force_rms_error_N"]
-    print(f"force RMS error: containers {fe:.3f} N, teleop demo {fd:.3f} N, teleop sim {fs:.3f} N")
+    print(f"force RMS error: containers {fe:.3f} N, teleop demo {fd:.3f} N, teleop sim {fs:.3f} N; round trip beyond "
+          f"the delays: containers {over * 1e3:.1f} ms, teleop demo {over_demo * 1e3:.1f} ms")
     assert abs(fe - fd) <= 2 * _tolerance(fs), (fe, fd, fs)
 
 
