@@ -145,7 +145,7 @@ class SlaveController:
         self.refusals: list[semantic.Refusal] = []  # drained by the node into its RejectCounter
         self.applied_seq = -1
         self.applied_t: float | None = None
-        self._pending: tuple[int, float, float] | None = None
+        self._pending: tuple[int, float, float, float] | None = None  # (seq, x, xd, arrival time)
         self.last_cmd_rx_t: float | None = None
         self.watchdog = "idle"
         self.stale_commands = 0
@@ -328,7 +328,7 @@ class SlaveController:
             self.late_commands += 1
             return False
         self.last_cmd_rx_t = t_s
-        self._pending = (seq, float(msg["x_m"]), float(msg["xd_m"]))
+        self._pending = (seq, float(msg["x_m"]), float(msg["xd_m"]), t_s)
         return True
 
     def _refuse(self, why) -> None:
@@ -438,11 +438,15 @@ class SlaveController:
             self._run = 0
             return self.motor_N
         if self._pending is not None:
-            seq, xm, xdm = self._pending
+            seq, xm, xdm, t_rx = self._pending
             self._pending = None
             self.servo.set_command(t_s, xm, xdm)
             self.applied_seq = seq
-            self.applied_t = t_s
+            # cmd_age_s counts from here. A loop catching up after a stall runs periods whose time is behind the
+            # clock the command arrived by (up to its 50 ms catch-up); counted from such a period the age would
+            # take in time that passed before the command was there, and put the answer after its arrival at the
+            # master (a refused state: make test-loaded 12-25, 62 ms). Never before its arrival, then
+            self.applied_t = max(t_s, t_rx)
             self.watchdog = "ok"
         elif self.watchdog == "ok" and t_s - self.last_cmd_rx_t > self.p.watchdog_s:
             self.servo.hold()

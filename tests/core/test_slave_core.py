@@ -166,6 +166,31 @@ def test_watchdog_holds_when_commands_stop_and_resumes_only_on_fresh_ones():
     assert s.watchdog == "ok"
 
 
+def test_a_command_applied_by_a_loop_catching_up_is_never_aged_from_before_it_arrived():
+    """A loop catching up after a stall runs periods whose time is behind the clock its messages arrive by; a
+    command that arrived at 1.060 s and is applied in the period of 1.010 s is 0 s old there, not 10 ms at 1.020 s
+    (the age put the answer after its arrival at the master: a refused state, make test-loaded 12-25)."""
+    s = _slave()
+    t = 0.0
+    for k in range(1000):   # commands at 1 kHz, applied at once: the age is 0
+        s.on_command(t, {"seq": k, "x_m": 0.01, "xd_m": 0.0})
+        s.step(t, _reading(t))
+        assert s.state_fields(t)["cmd_age_s"] == 0.0
+        t += DT
+    assert s.state_fields(t + 0.004)["cmd_age_s"] == pytest.approx(0.004 + DT)  # the last one, 5 ms later
+    # the loop stalled 50 ms; the next command arrived at its end, the loop runs the periods it missed
+    t_arrival = t + 0.050
+    s.on_command(t_arrival, {"seq": 1000, "x_m": 0.01, "xd_m": 0.0})
+    ages = []
+    for j in range(60):
+        s.step(t, _reading(t))
+        ages.append(s.state_fields(t)["cmd_age_s"])
+        t += DT
+    assert s.applied_seq == 1000
+    assert max(ages[:50]) == 0.0  # periods before its arrival: no age yet
+    assert ages[-1] == pytest.approx(t - DT - t_arrival)  # then it ages with the loop
+
+
 def test_duplicated_and_reordered_commands_never_move_the_arm_backwards_in_time():
     s = _slave()
     seqs = [0, 1, 3, 2, 3, 1, 4]
