@@ -55,14 +55,14 @@ from common import semantic
 from common.control import ServoLaw, ServoParams
 from common.filters import MatchedDerivativeFilter
 from common.sals import SlidingLeastSquares
-
-# products a model change sums per servo period (set_model): 2 of the 55 sums of eight terms over a 1500-sample
-# window, ~0.3 ms of the 1 ms period here
-MODEL_BUILD_PRODUCTS = 3000
 from common.terms import Model
 
 from .contact import ContactDetector, ContactParams
 from .hal import SensorReading
+
+# products a model change sums per servo period (set_model): 2 of the 55 sums of eight terms over a 1500-sample
+# window, ~0.3 ms of the 1 ms period here
+MODEL_BUILD_PRODUCTS = 3000
 
 
 @dataclass
@@ -121,8 +121,7 @@ class SlaveController:
         # raw (filtered) samples of the SALS window, kept so a new term set can be
         # summed at once when the model changes (diagnosis issue, live path)
         self._raw: deque = deque(maxlen=sp.window)
-        self._raw_total = 0  # samples ever appended to _raw
-        self._model_build = None  # (model, model_id, SumBuild, _raw_total when it started): a change under way
+        self._model_build = None  # (model, model_id, SumBuild, sals_samples when it started): a change under way
         self.model_switches = 0
         self.model_id = 0
         self.model_error = ""
@@ -198,7 +197,7 @@ class SlaveController:
             raw = np.asarray(self._raw, dtype=float)
             rows = model.regressors(raw[:, 0], raw[:, 1], raw[:, 2])
             build = SlidingLeastSquares.build_from_samples(rows, raw[:, 3], sp.window, cond_limit=sp.cond_limit)
-            self._model_build = (model, int(model_id), build, self._raw_total)
+            self._model_build = (model, int(model_id), build, self.sals_samples)
         else:
             self._model_build = None
             self._switch_model(model, model_id, SlidingLeastSquares(model.n_params, sp.window,
@@ -227,7 +226,7 @@ class SlaveController:
         if not build.step(max(1, MODEL_BUILD_PRODUCTS // max(1, build.n_samples))):
             return
         sals = build.result
-        new = self._raw_total - n0
+        new = self.sals_samples - n0  # each sample SALS took went into the raw window too
         if new >= len(self._raw):  # more samples came than the window holds (a tiny window): form it again
             self.set_model(model, model_id)
             return
@@ -486,7 +485,6 @@ class SlaveController:
             if self._run > self._lag_n + self._settle_n and c.contact_position_m is not None:
                 xe = xf - c.contact_position_m
                 self._raw.append((xe, xd, xdd, ff))
-                self._raw_total += 1
                 self.sals.update(self.model.row(xe, xd, xdd), ff)
                 self.sals_samples += 1
                 self._params_dirty = True
