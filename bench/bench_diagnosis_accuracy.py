@@ -3,7 +3,8 @@
 Interface (kept stable; the lead and the diagnosis's authors rerun it after changes)::
 
     .venv/bin/python bench/bench_diagnosis_accuracy.py [--n 300] [--seed 1] \\
-        [--generators sim,csvgen,impact,holdout] [--jobs 2] [--json out.json] [--no-peers] [--max-steps 6]
+        [--generators sim,csvgen,impact,holdout] [--jobs 2] [--json out.json] [--no-peers] [--max-steps 6] \\
+        [--oracle]
 
 Records: record i (0 ≤ i < n) comes from generator ``generators[i % len]`` with
 seed ``seed·1_000_003 + i``; its case (which effects, how large) is drawn from
@@ -87,6 +88,20 @@ a peer cannot name them, records needing them fail for the peers.
   the number of terms is the minimum of BIC (N·ln MSE + p·ln N).
 * ``pysindy``: STLSQ on unit-RMS columns; threshold from a grid by 5-fold
   contiguous held-out error (smallest error; within 1 % the larger threshold).
+
+``--oracle`` (not timed): each record is also fitted with the base model
+alone and with the true set of library effects (``diagnose(add=truth)``,
+shapes searched as the chain does), and every library-case record the chain
+got wrong is classed (``oracle_class``): *hidden* (the base model is already
+within 1.15x the noise floor), *beyond* (the true set leaves > 1.5x the noise
+and cuts the base error by < 30 %: dynamics the library does not hold), *not
+a stop* (the true set gets a further recommendation), *equivalent* (the
+chain's set leaves at most 1.05x the true set's held-out error), else
+*selection* (the truth fits clearly better and the chain missed it). The
+oracle fits with the diagnosis's own search, so a better search also moves
+records between classes. Always printed: the share of library cases whose
+final model's held-out error is within 1.2x the noise floor (how good the
+model the user ends with is, whatever its effects are called).
 
 Output: a markdown table on stdout, then one JSON line ``{"bench":
 "diagnosis_accuracy", ...}`` with the summary; ``--json FILE`` writes summary
@@ -464,8 +479,60 @@ def rel_errors(params, main, scale, truth):
     return out
 
 
+def oracle(prep, lib_truth, chain_dg) -> dict:
+    """What the record allows, whatever the selection: the base model's and the true set's held-out error.
+
+    ``base_over_noise``: held-out RMS of mass-damping-stiffness over the noise floor (near 1: the effects are
+    absorbed by the base model or within the noise, and no method can tell them); ``truth_over_noise``: the
+    same with the true library effects added (``diagnose(add=truth)``, shapes searched as the chain does; far
+    above 1: the record holds dynamics the true set does not explain: impacts, a shape outside the library's);
+    ``truth_next``: what the diagnosis recommends after the true set (not None: the chain would not stop there).
+    """
+    base = D.diagnose(prep, add=[])
+    out = {"base_over_noise": base.fit.rms_error_N / base.noise_floor_N if base.noise_floor_N > 0 else None,
+           "chain_over_noise": (chain_dg.fit.rms_error_N / chain_dg.noise_floor_N
+                                if chain_dg.noise_floor_N > 0 else None)}
+    if lib_truth:
+        try:
+            try:
+                tr = D.diagnose(prep, add=list(lib_truth))
+            except ValueError:   # one contact episode: no rest position to set apart (the geometry is the fit's)
+                tr = D.diagnose(prep, add=[e for e in lib_truth if e != "contact_position"])
+            out["truth_over_noise"] = tr.fit.rms_error_N / tr.noise_floor_N if tr.noise_floor_N > 0 else None
+            out["truth_next"] = tr.recommendation
+            out["truth_implausible"] = list(tr.fit.implausible)
+        except Exception as e:
+            out["truth_error"] = f"{type(e).__name__}: {e}".splitlines()[0][:200]
+    return out
+
+
+def oracle_class(r) -> str | None:
+    """Why a library-case record failed: 'hidden' (the base model is within 1.15x the noise: nothing to find),
+    'beyond' (the true set leaves > 1.5x the noise and cuts the base error by < 30 %: dynamics the library does
+    not hold), 'not a stop' (the true set gets a further recommendation), 'equivalent' (the chain's set
+    leaves at most 1.05x the true set's held-out error: the record does not favour the truth), else
+    'selection' (the truth fits clearly better and the chain missed it)."""
+    p, o = r["project"], r.get("oracle")
+    if o is None or p.get("exact") or r["category"] not in ("single", "pair", "triple"):
+        return None
+    b, tr = o.get("base_over_noise"), o.get("truth_over_noise")
+    if b is None or tr is None:
+        return "error"
+    if b <= 1.15:
+        return "hidden"
+    if tr > 1.5 and tr > 0.7 * b:
+        return "beyond"
+    if o.get("truth_next"):
+        return "not a stop"
+    c = o.get("chain_over_noise")
+    if c is not None and c <= 1.05 * tr:
+        return "equivalent"
+    return "selection"
+
+
 def one_record(job):
-    i, gen, seed, max_steps, use_peers = job
+    i, gen, seed, max_steps, use_peers = job[:5]
+    with_oracle = len(job) > 5 and job[5]
     rng = np.random.default_rng(seed)
     category, effects = draw_case(rng, gen)
     lib_truth = tuple(e for e in effects if e in LIB)
@@ -498,6 +565,8 @@ def one_record(job):
         proj["where_named"] = bool(WHERE[effects[0]].search(text))
         proj["where_text"] = text[:600]
     res["project"] = proj
+    if with_oracle:
+        res["oracle"] = oracle(prep, lib_truth, dg)
     if use_peers:
         X, owner, spec_of, y = peer_matrix(prep)
         for name, fn in (("sysidentpy", peer_frols), ("pysindy", peer_stlsq)):
@@ -546,6 +615,10 @@ def summarize(results, methods):
         s["n_none"] = len(none)
         s["false_rec_none"] = (sum(bool(r[m].get("found")) or r[m].get("found") is None for r in none) / len(none)
                                if none else None)
+        if m == "project":   # how good the model the user ends with is, whatever its effects are called
+            ro = [r[m]["rms_over_noise"] for r in rl if r[m].get("rms_over_noise") is not None]
+            s["final_within_1_2"] = (sum(v <= 1.2 for v in ro) / len(ro)) if ro else None
+            s["final_over_noise_median"] = _q(ro, 0.5)
         errs = [v for r in rows for v in (r[m].get("rel_err") or {}).values()]
         s["param_err_median"] = _q(errs, 0.5)
         s["param_err_p90"] = _q(errs, 0.9)
@@ -609,6 +682,40 @@ def table(S, methods) -> str:
     return "\n".join(L)
 
 
+def final_line(S) -> str:
+    p = S["project"]
+    med = p.get("final_over_noise_median")
+    return ("  the project's final model on library cases: held-out error within 1.2x the noise floor in "
+            f"{_fmt(p.get('final_within_1_2'))}, median {'—' if med is None else f'{med:.2f}'}x the noise floor")
+
+
+def oracle_lines(results) -> list[str]:
+    """The failures of the project's chain by what the record allowed (``--oracle``)."""
+    rows = [r for r in results if r.get("oracle") is not None and r["category"] in ("single", "pair", "triple")]
+    if not rows:
+        return []
+    L = []
+    for cat in ("single", "pair", "triple", "all"):
+        rr = [r for r in rows if cat == "all" or r["category"] == cat]
+        if not rr:
+            continue
+        c = {}
+        for r in rr:
+            k = oracle_class(r) or "exact"
+            c[k] = c.get(k, 0) + 1
+        L.append(f"  oracle, {cat} (n={len(rr)}): " + ", ".join(
+            f"{k} {c[k]}" for k in ("exact", "selection", "equivalent", "not a stop", "beyond", "hidden", "error")
+            if c.get(k)))
+    for g in sorted({r["generator"] for r in rows}):
+        rr = [r for r in rows if r["generator"] == g]
+        c = {}
+        for r in rr:
+            k = oracle_class(r) or "exact"
+            c[k] = c.get(k, 0) + 1
+        L.append(f"  oracle, {g} (n={len(rr)}): " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    return L
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300, help="records (default 300)")
@@ -618,6 +725,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="FILE", default=None, help="write summary and per-record results here")
     ap.add_argument("--no-peers", action="store_true", help="skip SysIdentPy and pysindy")
     ap.add_argument("--max-steps", type=int, default=6, help="longest recommendation chain followed (default 6)")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also fit the base model and the true set on each record, and class the failures "
+                         "(hidden / beyond the library / truth not a stopping point / selection); not timed")
     ap.add_argument("--summarize", metavar="FILE", default=None,
                     help="no run: summarise the records of an earlier --json FILE (or its FILE.partial, one record "
                          "per line, left by a run that was stopped)")
@@ -636,10 +746,13 @@ def main(argv=None) -> int:
             f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
         print("  true effects all among those named (extras allowed): " + ", ".join(
             f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
+        print(final_line(S))
         for g in sorted({r["generator"] for r in results}):
             print(f"  {g}: exact set on library cases " + ", ".join(
                 f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
                 + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
+        for line in oracle_lines(results):
+            print(line)
         print(json.dumps({"bench": "diagnosis_accuracy", "meta": {"summarized": str(a.summarize),
                                                                   "n": len(results)}, "summary": S}, default=float))
         return 0
@@ -660,7 +773,7 @@ def main(argv=None) -> int:
             print(f"{name} not installed (pip install -e '.[peers]'): skipped", file=sys.stderr)
     use_peers = {k: v for k, v in peers.items() if v}
     methods = ["project"] + [k for k in ("sysidentpy", "pysindy") if use_peers.get(k)]
-    jobs = [(i, gens[i % len(gens)], a.seed * 1_000_003 + i, a.max_steps, use_peers) for i in range(a.n)]
+    jobs = [(i, gens[i % len(gens)], a.seed * 1_000_003 + i, a.max_steps, use_peers, a.oracle) for i in range(a.n)]
     t0 = time.perf_counter()
     results = []
     partial = open(a.json + ".partial", "w") if a.json else None
@@ -698,10 +811,13 @@ def main(argv=None) -> int:
         f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
     print("  true effects all among those named (extras allowed): " + ", ".join(
         f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
+    print(final_line(S))
     for g in gens:
         print(f"  {g}: exact set on library cases " + ", ".join(
             f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
             + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
+    for line in oracle_lines(results):
+        print(line)
     print(json.dumps({"bench": "diagnosis_accuracy", "meta": meta, "summary": S}, default=float))
     if a.json:
         Path(a.json).write_text(json.dumps({"meta": meta, "summary": S, "records": results}, indent=1, default=float))

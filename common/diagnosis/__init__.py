@@ -58,6 +58,14 @@ Pipeline
      shows late by an amount that differs per episode: such a model refines the
      contact point of each episode against its loading curve
      (:meth:`Search.episode_shifts`; counted as one parameter per episode).
+     The contact geometry is decided with the model (see ``diagnose``): for a
+     soft model the other geometry, one rest position for all contacts, is
+     searched together with n on one grid (:meth:`Search.hc_rest_search`): n
+     and the contact points trade with each other, and refined one after the
+     other they stop short of the joint optimum. Of the two variants of
+     hunt_crossley the better-fitting one whose parameters stay plausible is
+     reported (a spring kept beside the power law can fit a hair better with a
+     negative stiffness).
    * ``force_delay``: the force sensor lags the position by d seconds; d is
      searched, the state is shifted by d and the model refitted.
    * ``contact_position``: one rest position for all episodes, searched. The
@@ -110,7 +118,9 @@ fits as well (the backward rule: ≤ 2 % and not significantly worse). Last, a s
 free one, a linear spline in the deflection (``pipeline._free_depth_law_wins``):
 when that fits clearly better on held-out data (in K−1 of K folds, the median
 fold 20 % lower in RMS) the object's force law is not in the library (a
-layered material) and nothing is recommended.
+layered material) and nothing is recommended. A missing preload (a force step
+at contact) is what the spline's first ramp imitates best, so the spline must
+win a second time with a preload on both sides.
 """
 
 from __future__ import annotations

@@ -362,8 +362,9 @@ class HuntCrossley(Effect):
         n_ep = len(s.prep.episodes)
         fixed = how[0] == "fixed"
         results = []
+        rest = st.rest_position_m is not None   # one rest position chosen: it stays, n is searched at it
         for vname, kept, reps in variants:
-            soft = soft_contact([t.name for t in kept] + ["hunt_crossley"])
+            soft = soft_contact([t.name for t in kept] + ["hunt_crossley"]) and not rest
             pts, st_v = s.hc_search(kept, st, how[1] if fixed else None, refine_shifts=soft)
             res = s.cv_per_fold(lambda k: kept + [s.hc(pts[k][0])], st_v)
             n_all = float(np.clip(pts[-1][0], 0.5, 4.0))
@@ -402,7 +403,11 @@ class HuntCrossley(Effect):
                 cand.notes.append("n ≈ 1: a linear spring with each contact's position refitted — geometry, not a "
                                   "soft contact")
             results.append(cand)
-        best = min(results, key=lambda c: c.rms_error_N)
+        # the variant that fits best, among those that keep every parameter plausible where there is one: a spring
+        # kept beside the power law can fit a hair better with a negative stiffness, and would then stand in the
+        # way of the variant that replaces it
+        ok = [c for c in results if c.plausible] or results
+        best = min(ok, key=lambda c: c.rms_error_N)
         for c in results:
             if c is not best:
                 best.other_variant = {"variant": c.variant, "rms_error_N": c.rms_error_N, "reduction": c.reduction,
@@ -418,6 +423,18 @@ class HuntCrossley(Effect):
         kept = terms[:i] + terms[i + 1:]
         free_n = "hunt_crossley" in st.free
         soft = soft_contact(names)
+        if soft and st.rest_position_m is not None:
+            # one rest position: with contact_position free, X and n searched together; else n at that X
+            if "contact_position" in st.free:
+                pts, shifts = s.hc_rest_search(kept, st, None if free_n else terms[i].args["n"],
+                                               around=(terms[i].args["n"], st.rest_position_m))
+                n_all, X = pts[-1]
+                hc = s.hc(round(n_all, 3))
+                specs = [t.spec for t in terms[:i]] + [hc.spec] + [t.spec for t in terms[i + 1:]]
+                st = ModelState(specs, shifts(X), st.force_delay_s, st.free, X)
+                model = T.Model(specs)
+                return st, model, list(model.terms)
+            soft = False
         if not (free_n or soft):
             return st, model, terms
         pts, st2 = s.hc_search(kept, st, None if free_n else terms[i].args["n"], refine_shifts=soft)
@@ -511,20 +528,21 @@ class ContactPosition(Effect):
 
     def offered(self, s, st) -> bool:
         p = s.prep
-        return (len(p.episodes) >= 2 and not p.contact_position_given and st.rest_position_m is None
-                and not soft_contact(T.parse_spec(x).name for x in st.specs))
+        return len(p.episodes) >= 2 and not p.contact_position_given and st.rest_position_m is None
 
     def plan_library(self, s, st, name):
         return True if self.offered(s, st) else None
 
     def plan_add(self, s, st, spec):
         if not self.offered(s, st):
-            raise ValueError("contact_position: needs two or more contact episodes, no --contact-position, "
-                             "and a model with a linear spring (soft models refine each episode anyway)")
+            raise ValueError("contact_position: needs two or more contact episodes and no --contact-position")
         return True
 
     def evaluate(self, s, st, current, model_terms, plans):
         s.progress("contact_position: search over one rest position", None)
+        names = [t.name for t in model_terms]
+        if soft_contact(names):
+            return [self._soft(s, st, current, model_terms)]
         pts, shifts = s.contact_search(model_terms, st)
         sh = [shifts(p[0]) for p in pts]
         res = s.cv_per_fold(lambda k: model_terms, st, shifts=sh[:-1], rest=True)
@@ -541,6 +559,30 @@ class ContactPosition(Effect):
         return [s.finish(current, "contact_position", "contact_position", self.kind,
                          "one rest position", [], res, theta, pred, model, ns, {"contact_position_m": X},
                          {"contact_position_m": "m"}, [], 1, notes)]
+
+    def _soft(self, s, st, current, model_terms):
+        """One rest position for a soft contact model (hunt_crossley, no linear spring): n searched with it, in
+        place of the contact point refined per episode (:meth:`Search.hc_rest_search`)."""
+        i = [t.name for t in model_terms].index("hunt_crossley")
+        kept = model_terms[:i] + model_terms[i + 1:]
+        free_n = "hunt_crossley" in st.free
+        pts, shifts = s.hc_rest_search(kept, st, None if free_n else model_terms[i].args["n"])
+        st0 = ModelState(list(st.specs), 0.0, st.force_delay_s, st.free, None)
+        res = s.cv_per_fold(lambda k: kept + [s.hc(round(pts[k][0], 4))], st0,
+                            shifts=[shifts(p[1]) for p in pts[:-1]], rest=True)
+        n_all, X = pts[-1]
+        hc = s.hc(round(n_all, 3))
+        terms = model_terms[:i] + [hc] + model_terms[i + 1:]
+        free = tuple(sorted(set(st.free) | {"contact_position"}))
+        ns = ModelState(specs=[t.spec for t in terms], contact_shift_m=shifts(X), force_delay_s=st.force_delay_s,
+                        free=free, rest_position_m=X)
+        theta, pred = s.fit_all(terms, ns)
+        model = T.Model(terms)
+        xc = np.array([ep.contact_position_m for ep in s.prep.episodes])
+        notes = [f"one rest position {X * 1e3:.3f} mm for all episodes, with hunt_crossley's n {n_all:.3g} searched "
+                 f"with it; the force steps came at {xc.min() * 1e3:.3f} to {xc.max() * 1e3:.3f} mm"]
+        return s.finish(current, "contact_position", "contact_position", self.kind, "one rest position", [], res,
+                        theta, pred, model, ns, {"contact_position_m": X}, {"contact_position_m": "m"}, [], 1, notes)
 
     def follow_up(self, s, st, model_terms, own, out):
         cp = own[0]
@@ -563,7 +605,8 @@ class ContactPosition(Effect):
         return {"rms_error_N": rms_of(res), "contact_position_m": float(pts[-1][0]), "plausible": not bad}
 
     def retune(self, s, st, model, terms):
-        if "contact_position" in st.free and st.rest_position_m is not None:
+        if ("contact_position" in st.free and st.rest_position_m is not None
+                and not soft_contact(t.name for t in terms)):   # a soft model's X is searched with its n
             st0 = ModelState(st.specs, 0.0, st.force_delay_s, st.free, None)
             pts, shifts = s.contact_search(terms, st0)
             st = ModelState(st.specs, shifts(pts[-1][0]), st.force_delay_s, st.free, pts[-1][0])

@@ -72,12 +72,16 @@ def diagnose(
                     best = o
         if best is not None:
             # the rest position found with the model it helps most, kept for the whole diagnosis
-            alt = _diagnose(dg, model, lib, add, best.state.rest_position_m)
-            f_alt = alt.selected_fit or alt.fit
-            # a simpler answer needs only to fit better; a longer one clearly better (5 %)
-            simpler = len(alt.recommended_set) <= len(out.recommended_set)
-            if f_alt.rms_error_N < (1.0 if simpler else 0.95) * final.rms_error_N:
-                out = alt
+            try:
+                alt = _diagnose(dg, model, lib, add, best.state.rest_position_m)
+            except ValueError:   # an --add the other geometry cannot apply (a term its look-alike kept, say)
+                alt = None
+            if alt is not None:
+                f_alt = alt.selected_fit or alt.fit
+                # a simpler answer needs only to fit better; a longer one clearly better (5 %)
+                simpler = len(alt.recommended_set) <= len(out.recommended_set)
+                if f_alt.rms_error_N < (1.0 if simpler else 0.95) * final.rms_error_N:
+                    out = alt
     return out
 
 
@@ -307,17 +311,33 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     if len(pos) < 50:
         return None
     kn = np.unique(np.quantile(pos, np.linspace(0.1, 0.85, knots)))
-    A = np.hstack([e.columns(list(T.Model(specs).terms), xe, xd, xdd), np.maximum(xe[:, None] - kn[None, :], 0.0)])
-    res, _, _ = e.cv(A)
-    # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so the
-    # verdict is the folds' (most of them better, the median fold's squared error at most 0.64× = 20 % off the RMS)
-    s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
-    s_old = np.bincount(e.fold, weights=fit.residual * fit.residual, minlength=e.K)
-    folds = int(np.sum(s_new < s_old))
-    ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
-    if ratio <= 0.64 and folds >= e.K - 1:
-        return float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K)))), " + ".join(had)
-    return None
+    ramps = np.maximum(xe[:, None] - kn[None, :], 0.0)
+    # A missing preload (a force step at contact) is what a steep first ramp imitates best: where a preload
+    # would itself pass the recommendation rule's bar (≥ 10 % off the error, lower in K−1 of K folds), the spline
+    # is also asked to win with a preload on both sides; a library law that then fits as well is not refuted.
+    sides = [([], fit)]
+    if "preload" not in kept:
+        pf = dg.fit(ModelState(list(st.specs) + ["preload"], st.contact_shift_m, st.force_delay_s, st.free,
+                               st.rest_position_m))
+        better = int(np.sum(np.bincount(e.fold, weights=pf.residual ** 2, minlength=e.K)
+                            < np.bincount(e.fold, weights=fit.residual ** 2, minlength=e.K)))
+        if pf.rms_error_N <= 0.9 * fit.rms_error_N and better >= e.K - 1:
+            sides.append((["preload"], pf))
+    won = None
+    for extra, lib_fit in sides:
+        A = np.hstack([e.columns(list(T.Model(specs + extra).terms), xe, xd, xdd), ramps])
+        res, _, _ = e.cv(A)
+        # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so
+        # the verdict is the folds' (most of them better, the median fold's squared error ≤ 0.64× = 20 % off)
+        s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
+        s_old = np.bincount(e.fold, weights=lib_fit.residual * lib_fit.residual, minlength=e.K)
+        folds = int(np.sum(s_new < s_old))
+        ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
+        if not (ratio <= 0.64 and folds >= e.K - 1):
+            return None
+        if won is None:
+            won = float(math.sqrt(np.median(s_new / np.bincount(e.fold, minlength=e.K))))
+    return won, " + ".join(had)
 
 
 def _flip_geometry(dg: Search, fit):
@@ -365,7 +385,8 @@ def _contact_geometry(dg: Search, fit, X: float):
     new = dg.fit(ns)
     return new, (f"contact geometry: one rest position {X * 1e3:.3f} mm for all contacts fits better than each "
                  f"contact's force step ({xc.min() * 1e3:.3f} to {xc.max() * 1e3:.3f} mm; the object was touched "
-                 "while moving or away from rest): used in every fit")
+                 "while moving or away from rest, or a soft contact's force rose too gently for its step to show "
+                 "where the contact began): used in every fit")
 
 
 def _select_set(dg: Search, fit, ranked, rec, lib, noise, max_steps: int = 4):

@@ -460,6 +460,57 @@ class Search:
                     break
         return pts, st_v
 
+    def hc_rest_search(self, kept, st, fixed_n, around=None):
+        """hunt_crossley's n and one rest position X for all contacts, searched together (per fold and all data).
+
+        A power-law force rises from zero slope, so its force steps come late and
+        n and the contact points trade with each other: refined one after the
+        other they settle where the force steps put them (n 1.60 and 0.2 mm per
+        contact on a record made with n 1.69 against a fixed object; the joint
+        optimum is n 1.69 and X within 0.02 mm of the true rest). One rest
+        position has a single unknown, so the two are searched on one grid
+        (n in steps of 0.2 over its range, X at 31 points over the contact
+        search's span, then the finer grid and refinement of :func:`grid_search`;
+        ``around`` = (n, X) of an earlier search: a local grid, n ± 0.2 and X ±
+        a fiftieth of the deflection's scale, for a refit after the model changed). Returns
+        (points, shifts): points[k] = (n, X) for fold k's training samples and,
+        last, all data; shifts(X) the per-episode shifts that put the contacts at X.
+        """
+        e = self.eng
+        sub = e.sub
+        xc = np.array([ep.contact_position_m for ep in self.prep.episodes])
+        st0 = ModelState(st.specs, 0.0, st.force_delay_s, st.free, None)
+
+        def shifts(X):
+            return xc - X
+
+        xe0, xd, xdd = e.state_arrays(st0, where=sub, shift=shifts(0.0), rest=True)
+        built: dict = {}
+
+        def columns_at(pt):
+            n, X = float(pt[0]), float(pt[1])
+            terms = list(kept) + [self.hc(round(n, 4))]
+            xe = xe0 - X
+            if n not in built:
+                built[n] = e.columns(terms, xe, xd, xdd)
+                return built[n].copy()
+            return e.columns_at_depth(terms, built[n].copy(), xe, xd, xdd)
+
+        span = 0.1 * e.depth_scale
+        if around is not None:
+            n0, X0 = float(around[0]), float(around[1])
+            n_grid = np.round(np.arange(max(HC_N_RANGE[0], n0 - 0.2), min(HC_N_RANGE[1], n0 + 0.2) + 1e-9, 0.05), 4)
+            x_grid = np.linspace(X0 - 0.2 * span, X0 + 0.2 * span, 9)
+        else:
+            n_grid = np.round(np.arange(HC_N_RANGE[0], HC_N_RANGE[1] + 1e-9, 0.2), 3)
+            x_grid = np.linspace(float(xc.min()) - 2.0 * span, float(xc.max()) + 0.5 * span, 31)
+        if fixed_n is not None:
+            n_grid = np.array([float(fixed_n)])
+        pts = grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [n_grid, x_grid])
+        if fixed_n is not None:
+            pts = [(float(fixed_n), float(p[1])) for p in pts]
+        return [(float(np.clip(p[0], 0.5, 4.0)), float(p[1])) for p in pts], shifts
+
     def cv_per_fold(self, terms_of_fold, st, delays=None, shifts=None, rest=None):
         """Held-out residuals where fold k uses ``terms_of_fold(k)`` (delay ``delays[k]``, shift ``shifts[k]``).
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from common import diagnosis as D
+from common import terms as T
 from tests.helpers import csvgen
 
 K = csvgen.Truth().stiffness_N_m
@@ -102,3 +103,48 @@ def test_two_velocity_effects_that_are_consistent_only_together_are_chosen_as_a_
     assert first.recommendation in ("coulomb", "quadratic_damping")
     assert "stands in for the other" in first.recommendation_text, first.recommendation_text
     assert sorted(first.recommended_set) == ["coulomb", "quadratic_damping"]
+
+
+def test_a_missing_preload_does_not_pass_for_a_depth_law_outside_the_library():
+    """A preload is a force step at contact, which the free depth law's first ramp imitates: on this record
+    (gen_holdout, cubic spring + preload + quadratic damping, the benchmark's seed 3 record 19) the spline
+    beat the library's laws by 0.44 against 0.90 N at the first step, so "not in the library" was said and
+    nothing recommended. The spline must also win with a preload on both sides; here it does not, and the
+    chain goes on to a depth law, the preload and the damping, ending within 1.2x the noise."""
+    from tests.helpers import gen_holdout
+
+    r = gen_holdout.generate(("cubic_stiffness", "preload", "quadratic_damping"), seed=3000028)
+    prep = D.prepare(r.t, r.x, r.f)
+    dg = D.diagnose(prep)
+    assert "not in the library" not in dg.recommendation_text, dg.recommendation_text
+    assert dg.recommendation in ("hunt_crossley", "cubic_stiffness"), dg.recommendation_text
+    add, last = D.follow_recommendations(prep, 6)
+    assert {"preload", "quadratic_damping"} <= set(add), add
+    assert set(add) & {"hunt_crossley", "cubic_stiffness"}, add
+    assert last.fit.rms_error_N <= 1.2 * last.noise_floor_N
+
+
+def test_a_soft_contact_on_a_fixed_object_gets_one_rest_position_searched_with_its_exponent():
+    """The project's simulator, a hunt_crossley object at a fixed rest position (the benchmark's seed 3
+    record 64: n 1.693, rest 50 mm). A power-law force rises from zero slope, so each contact's force step comes
+    late; refined contact by contact (0.2 to 0.7 mm off) with n, the model left 0.22 N against a 0.13 N noise
+    and cubic_stiffness was added beside it. One rest position searched together with n finds both and nothing
+    more is recommended."""
+    from common.app import lockstep as SIM
+    from common.app import scenario as S
+
+    o = {"environment.hidden": ["hunt_crossley"], "duration_s": 45.7, "seed": 3000073,
+         "environment.mass_kg": 0.442, "environment.damping_Ns_m": 27.07, "environment.stiffness_N_m": 1581.0,
+         "sensors.force_noise_N": 0.1319, "sensors.encoder_resolution_m": 3.574e-06,
+         "environment.hunt_crossley_n": 1.6932, "environment.hunt_crossley_k": 67720.7,
+         "environment.hunt_crossley_lambda": 60367.2}
+    sc = S.load("quick", o)
+    res = SIM.run(sc)
+    prep = D.prepare(res.slave["t"], res.slave["x"], res.slave["f"])
+    add, dg = D.follow_recommendations(prep, 6)
+    assert add == ["hunt_crossley"], (add, dg.recommendation_text)
+    n = T.parse_spec(next(s for s in dg.fit.state.specs if s.startswith("hunt_crossley"))).args["n"]
+    assert abs(n - 1.6932) <= 0.03, n
+    assert dg.fit.state.rest_position_m is not None
+    assert abs(dg.fit.state.rest_position_m - sc.environment.rest_position_m) <= 0.05e-3
+    assert dg.fit.rms_error_N <= 1.1 * dg.noise_floor_N
