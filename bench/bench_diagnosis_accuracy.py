@@ -494,10 +494,17 @@ def oracle(prep, lib_truth, chain_dg) -> dict:
                                 if chain_dg.noise_floor_N > 0 else None)}
     if lib_truth:
         try:
-            try:
-                tr = D.diagnose(prep, add=list(lib_truth))
-            except ValueError:   # one contact episode: no rest position to set apart (the geometry is the fit's)
-                tr = D.diagnose(prep, add=[e for e in lib_truth if e != "contact_position"])
+            # the contact geometry is the diagnosis's to decide, as in the chain; where the truth has a rest
+            # position it is also given as an --add (the rest position then searched with the model), and the
+            # lower held-out error of the two is the truth's
+            tr = D.diagnose(prep, add=[e for e in lib_truth if e != "contact_position"])
+            if "contact_position" in lib_truth:
+                try:
+                    tc = D.diagnose(prep, add=list(lib_truth))
+                    if tc.fit.rms_error_N < tr.fit.rms_error_N:
+                        tr = tc
+                except ValueError:   # one contact episode: no rest position to set apart
+                    pass
             out["truth_over_noise"] = tr.fit.rms_error_N / tr.noise_floor_N if tr.noise_floor_N > 0 else None
             out["truth_next"] = tr.recommendation
             out["truth_implausible"] = list(tr.fit.implausible)

@@ -53,7 +53,8 @@ Pipeline
      fold's fit at O(p³) each, from one pass over the data per candidate.
    * ``hunt_crossley``: the exponent n in [1, 3] is searched. It is tried added
      to the model and *replacing* stiffness+damping; the variant with the lower
-     held-out error is reported. A soft-contact model (Hunt–Crossley with no
+     held-out error is reported, among the variants that keep every
+     parameter plausible where there is one. A soft-contact model (Hunt–Crossley with no
      linear spring) rises from zero force with zero slope, so its force step
      shows late by an amount that differs per episode: such a model refines the
      contact point of each episode against its loading curve
@@ -62,10 +63,9 @@ Pipeline
      soft model the other geometry, one rest position for all contacts, is
      searched together with n on one grid (:meth:`Search.hc_rest_search`): n
      and the contact points trade with each other, and refined one after the
-     other they stop short of the joint optimum. Of the two variants of
-     hunt_crossley the better-fitting one whose parameters stay plausible is
-     reported (a spring kept beside the power law can fit a hair better with a
-     negative stiffness).
+     other they stop short of the joint optimum (a spring kept beside the
+     power law can fit better with a negative stiffness: hence the plausible
+     variant first).
    * ``force_delay``: the force sensor lags the position by d seconds; d is
      searched, the state is shifted by d and the model refitted.
    * ``contact_position``: one rest position for all episodes, searched. The

@@ -362,13 +362,17 @@ class HuntCrossley(Effect):
         n_ep = len(s.prep.episodes)
         fixed = how[0] == "fixed"
         results = []
-        rest = st.rest_position_m is not None   # one rest position chosen: it stays, n is searched at it
+        rest = st.rest_position_m is not None   # one rest position chosen: it stays (searched with n if free)
         for vname, kept, reps in variants:
             soft = soft_contact([t.name for t in kept] + ["hunt_crossley"]) and not rest
-            pts, st_v = s.hc_search(kept, st, how[1] if fixed else None, refine_shifts=soft)
-            res = s.cv_per_fold(lambda k: kept + [s.hc(pts[k][0])], st_v)
+            if rest and "contact_position" in st.free and soft_contact([t.name for t in kept] + ["hunt_crossley"]):
+                # the rest position was fitted to another model (a linear spring's): searched again with n
+                pts, st_v, res = _rest_and_n(s, kept, st, how[1] if fixed else None)
+            else:
+                pts, st_v = s.hc_search(kept, st, how[1] if fixed else None, refine_shifts=soft)
+                res = s.cv_per_fold(lambda k: kept + [s.hc(pts[k][0])], st_v)
             n_all = float(np.clip(pts[-1][0], 0.5, 4.0))
-            term = s.hc(round(n_all, 3))
+            term = s.hc(round(n_all, 3)) if not fixed else s.hc(float(how[1]))
             model = T.Model(kept + [term])
             theta, pred = s.fit_all(model.terms, st_v)
             free = set(st.free) | ({"hunt_crossley"} if not fixed else set())
@@ -376,14 +380,14 @@ class HuntCrossley(Effect):
                 free.discard("contact_position")
             ns = ModelState(specs=[t.spec for t in kept] + [term.spec], contact_shift_m=st_v.contact_shift_m,
                             force_delay_s=st.force_delay_s, free=tuple(sorted(free)),
-                            rest_position_m=None if soft else st.rest_position_m)
+                            rest_position_m=None if soft else st_v.rest_position_m)
             extra = {"n": n_all}
             extra_u = {"n": "1"}
             notes = []
             if not fixed and (n_all <= HC_N_RANGE[0] + 1e-6 or n_all >= HC_N_RANGE[1] - 1e-6):
                 notes.append(f"n at the end of its search range [{HC_N_RANGE[0]:g}, {HC_N_RANGE[1]:g}]")
             n_extra = 2 + (0 if fixed else 1) - sum(T.parse_spec(r).n_params for r in reps)
-            if st_v is not st:
+            if soft and st_v is not st:   # contact points refined per episode (not one rest position)
                 d = as_episode_array(st_v.contact_shift_m, n_ep) - as_episode_array(st.contact_shift_m, n_ep)
                 extra["contact_shift_m"] = float(np.median(d)) if n_ep else 0.0
                 extra_u["contact_shift_m"] = "m"
@@ -404,8 +408,9 @@ class HuntCrossley(Effect):
                                   "soft contact")
             results.append(cand)
         # the variant that fits best, among those that keep every parameter plausible where there is one: a spring
-        # kept beside the power law can fit a hair better with a negative stiffness, and would then stand in the
-        # way of the variant that replaces it
+        # kept beside the power law can fit better with a negative stiffness and stand in the way of the variant
+        # that replaces it (a 5 % margin instead, tried after a review, lost two records whose plausible variant
+        # fits to 1.1x the noise: seed 2 #25, seed 5 #12)
         ok = [c for c in results if c.plausible] or results
         best = min(ok, key=lambda c: c.rms_error_N)
         for c in results:
@@ -415,7 +420,8 @@ class HuntCrossley(Effect):
         return best
 
     def retune(self, s, st, model, terms):
-        """n (when the diagnosis found it) searched again; a soft model's contact points refined again."""
+        """n (when the diagnosis found it) searched again; a soft model's contact points refined again, or its one
+        rest position, when free, searched again with n (``Search.hc_rest_search`` from the last point)."""
         names = [t.name for t in terms]
         if "hunt_crossley" not in names:
             return st, model, terms
@@ -429,7 +435,7 @@ class HuntCrossley(Effect):
                 pts, shifts = s.hc_rest_search(kept, st, None if free_n else terms[i].args["n"],
                                                around=(terms[i].args["n"], st.rest_position_m))
                 n_all, X = pts[-1]
-                hc = s.hc(round(n_all, 3))
+                hc = s.hc(round(n_all, 3)) if free_n else terms[i]
                 specs = [t.spec for t in terms[:i]] + [hc.spec] + [t.spec for t in terms[i + 1:]]
                 st = ModelState(specs, shifts(X), st.force_delay_s, st.free, X)
                 model = T.Model(specs)
@@ -517,6 +523,18 @@ class ForceDelay(Effect):
         return {"x", "v", "a"}
 
 
+def _rest_and_n(s, kept, st, fixed_n):
+    """hunt_crossley's n (or ``fixed_n``) and one rest position searched together (``Search.hc_rest_search``):
+    (points per fold and all data, the state at the all-data rest position, held-out residuals with each fold's
+    own n and rest position)."""
+    pts, shifts = s.hc_rest_search(kept, st, fixed_n)
+    st0 = ModelState(list(st.specs), 0.0, st.force_delay_s, st.free, None)
+    hc = (lambda n: s.hc(float(fixed_n))) if fixed_n is not None else (lambda n: s.hc(round(n, 4)))
+    res = s.cv_per_fold(lambda k: kept + [hc(pts[k][0])], st0, shifts=[shifts(p[1]) for p in pts[:-1]], rest=True)
+    X = pts[-1][1]
+    return pts, ModelState(list(st.specs), shifts(X), st.force_delay_s, st.free, X), res
+
+
 class ContactPosition(Effect):
     """One rest position for all episodes (the force step assumes the object is at rest when touched)."""
 
@@ -566,16 +584,13 @@ class ContactPosition(Effect):
         i = [t.name for t in model_terms].index("hunt_crossley")
         kept = model_terms[:i] + model_terms[i + 1:]
         free_n = "hunt_crossley" in st.free
-        pts, shifts = s.hc_rest_search(kept, st, None if free_n else model_terms[i].args["n"])
-        st0 = ModelState(list(st.specs), 0.0, st.force_delay_s, st.free, None)
-        res = s.cv_per_fold(lambda k: kept + [s.hc(round(pts[k][0], 4))], st0,
-                            shifts=[shifts(p[1]) for p in pts[:-1]], rest=True)
+        pts, st_v, res = _rest_and_n(s, kept, st, None if free_n else model_terms[i].args["n"])
         n_all, X = pts[-1]
-        hc = s.hc(round(n_all, 3))
+        hc = s.hc(round(n_all, 3)) if free_n else model_terms[i]
         terms = model_terms[:i] + [hc] + model_terms[i + 1:]
         free = tuple(sorted(set(st.free) | {"contact_position"}))
-        ns = ModelState(specs=[t.spec for t in terms], contact_shift_m=shifts(X), force_delay_s=st.force_delay_s,
-                        free=free, rest_position_m=X)
+        ns = ModelState(specs=[t.spec for t in terms], contact_shift_m=st_v.contact_shift_m,
+                        force_delay_s=st.force_delay_s, free=free, rest_position_m=X)
         theta, pred = s.fit_all(terms, ns)
         model = T.Model(terms)
         xc = np.array([ep.contact_position_m for ep in s.prep.episodes])

@@ -98,6 +98,12 @@ def _diagnose(dg: Search, model, lib, add, rest_m) -> Diagnosis:
     base_fit = fit
     steps = []
     for eff in add:
+        if eff.strip() in ("stiffness", "damping") and eff.strip() in fit.state.names():
+            # recommended where hunt_crossley had replaced the spring and damper; in this contact geometry the
+            # variant that kept them was chosen, so there is nothing to add back
+            notes.append(f"{eff.strip()}: already in the model in this contact geometry (hunt_crossley was added "
+                         "beside the spring and damper): nothing added")
+            continue
         prog(f"adding {eff}", None)
         c = dg.candidates(fit.state, fit, [], only=eff)[0]
         new_fit = dg.fit(c.state)
@@ -290,6 +296,9 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     recommended. A library law
     that is right leaves the spline nothing to gain (the spline is only an
     approximation of it; hunt_crossley's depth-dependent damping it lacks).
+    A missing preload is the exception (the spline's first ramp imitates its
+    force step): where a preload would pass the recommendation rule's bar on
+    this model, the spline must also win with a preload on both sides.
     """
     if not noise > 0 or fit.rms_error_N <= 1.2 * noise:
         return None

@@ -65,8 +65,9 @@ class Search:
         ``hunt_crossley``'s n and ``force_delay``'s d, when they were found by
         the diagnosis (not given), are searched again on all contact data
         whenever the model changes (an effect added later changes them), and a
-        soft-contact model gets its per-episode contact points refined (each
-        effect's ``retune``, in their ``retune_order``). Kept per state (see the class).
+        soft-contact model gets its per-episode contact points refined, or, with
+        one rest position, that rest position searched with n when it is free
+        (each effect's ``retune``, in their ``retune_order``). Kept per state (see the class).
         """
         key = state_key(st)
         if key not in self._fits:
@@ -313,6 +314,7 @@ class Search:
         return self.eng.solve(A.T @ A, A.T @ y)
 
     HC_ROUNDS = 4   # most alternations of hunt_crossley's n and the contact points (see hc_search)
+    HC_REST_ROUNDS = 6   # most re-centred local grids of hunt_crossley's n and one rest position (hc_rest_search)
 
     def episode_shifts(self, terms, st, n_rounds=3):
         """Contact point of each episode refined against the whole loading curve (soft contacts).
@@ -465,16 +467,21 @@ class Search:
 
         A power-law force rises from zero slope, so its force steps come late and
         n and the contact points trade with each other: refined one after the
-        other they settle where the force steps put them (n 1.60 and 0.2 mm per
-        contact on a record made with n 1.69 against a fixed object; the joint
-        optimum is n 1.69 and X within 0.02 mm of the true rest). One rest
-        position has a single unknown, so the two are searched on one grid
-        (n in steps of 0.2 over its range, X at 31 points over the contact
-        search's span, then the finer grid and refinement of :func:`grid_search`;
-        ``around`` = (n, X) of an earlier search: a local grid, n ± 0.2 and X ±
-        a fiftieth of the deflection's scale, for a refit after the model changed). Returns
-        (points, shifts): points[k] = (n, X) for fold k's training samples and,
-        last, all data; shifts(X) the per-episode shifts that put the contacts at X.
+        other they settle where the force steps put them (n 1.60 and 0.2–0.7 mm
+        per contact on a record made with n 1.69 against a fixed object, where
+        the joint optimum is n 1.70 and X 0.01 mm from the true rest). One rest
+        position has a single unknown, so the two are searched on one grid: n in
+        steps of 0.2 over its range and X at 31 points from two contact-search
+        spans (0.1 of the deflection's scale each) before the first force step
+        to half a span after the last, then local grids (n ± 0.1, X ± 0.02 of the
+        deflection's scale, each with :func:`grid_search`'s finer grid) centred
+        again on the last point until it is inside its window and stops moving:
+        the valley of (n, X) runs diagonally, and one refinement of the coarse
+        point stopped two X cells short of it. ``around`` = (n, X) of an earlier
+        search: the local grids only, from there (a refit after the model
+        changed). A fixed n is kept exactly. Returns (points, shifts): points[k]
+        = (n, X) for fold k's training samples and, last, all data; shifts(X)
+        the per-episode shifts that put the contacts at X.
         """
         e = self.eng
         sub = e.sub
@@ -487,26 +494,42 @@ class Search:
         xe0, xd, xdd = e.state_arrays(st0, where=sub, shift=shifts(0.0), rest=True)
         built: dict = {}
 
+        def hc_at(n):
+            return self.hc(float(fixed_n)) if fixed_n is not None else self.hc(round(n, 4))
+
         def columns_at(pt):
             n, X = float(pt[0]), float(pt[1])
-            terms = list(kept) + [self.hc(round(n, 4))]
+            terms = list(kept) + [hc_at(n)]
             xe = xe0 - X
             if n not in built:
                 built[n] = e.columns(terms, xe, xd, xdd)
                 return built[n].copy()
             return e.columns_at_depth(terms, built[n].copy(), xe, xd, xdd)
 
+        batch = BatchSSE(e, columns_at, e.y[sub], e.sub_slices)
+        lo, hi = HC_N_RANGE
         span = 0.1 * e.depth_scale
-        if around is not None:
-            n0, X0 = float(around[0]), float(around[1])
-            n_grid = np.round(np.arange(max(HC_N_RANGE[0], n0 - 0.2), min(HC_N_RANGE[1], n0 + 0.2) + 1e-9, 0.05), 4)
-            x_grid = np.linspace(X0 - 0.2 * span, X0 + 0.2 * span, 9)
-        else:
-            n_grid = np.round(np.arange(HC_N_RANGE[0], HC_N_RANGE[1] + 1e-9, 0.2), 3)
+        if around is None:
+            n_grid = (np.array([float(fixed_n)]) if fixed_n is not None
+                      else np.round(np.arange(lo, hi + 1e-9, 0.2), 3))
             x_grid = np.linspace(float(xc.min()) - 2.0 * span, float(xc.max()) + 0.5 * span, 31)
-        if fixed_n is not None:
-            n_grid = np.array([float(fixed_n)])
-        pts = grid_search(e, BatchSSE(e, columns_at, e.y[sub], e.sub_slices), [n_grid, x_grid])
+            pts = grid_search(e, batch, [n_grid, x_grid])
+            n0, X0 = pts[-1]
+        else:
+            n0, X0 = float(around[0]), float(around[1])
+        half_x = 0.2 * span
+        for _round in range(self.HC_REST_ROUNDS):
+            n_grid = (np.array([float(fixed_n)]) if fixed_n is not None
+                      else np.round(np.arange(max(lo, n0 - 0.1), min(hi, n0 + 0.1) + 1e-9, 0.025), 4))
+            x_grid = np.linspace(X0 - half_x, X0 + half_x, 9)
+            pts = grid_search(e, batch, [n_grid, x_grid])
+            n1, X1 = pts[-1]
+            inside = (x_grid[0] < X1 < x_grid[-1]
+                      and (len(n_grid) == 1 or n_grid[0] < n1 < n_grid[-1] or n1 <= lo or n1 >= hi))
+            settled = abs(n1 - n0) < 0.01 and abs(X1 - X0) < 0.1 * half_x
+            n0, X0 = n1, X1
+            if inside and settled:
+                break
         if fixed_n is not None:
             pts = [(float(fixed_n), float(p[1])) for p in pts]
         return [(float(np.clip(p[0], 0.5, 4.0)), float(p[1])) for p in pts], shifts

@@ -148,3 +148,8 @@ def test_a_soft_contact_on_a_fixed_object_gets_one_rest_position_searched_with_i
     assert dg.fit.state.rest_position_m is not None
     assert abs(dg.fit.state.rest_position_m - sc.environment.rest_position_m) <= 0.05e-3
     assert dg.fit.rms_error_N <= 1.1 * dg.noise_floor_N
+    # asked for by hand, with an exponent given (to the 0.001 the diagnosis keeps n to): kept, the rest position searched
+    fixed = D.diagnose(prep, add=["hunt_crossley(n=1.654)", "contact_position"])
+    assert "hunt_crossley(n=1.654)" in fixed.fit.state.specs, fixed.fit.state.specs
+    assert fixed.fit.state.rest_position_m is not None
+    assert abs(fixed.fit.state.rest_position_m - sc.environment.rest_position_m) <= 0.5e-3
