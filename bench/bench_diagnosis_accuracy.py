@@ -120,6 +120,7 @@ import re
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):   # one core per worker: times are CPU s
@@ -538,8 +539,7 @@ def oracle_class(r) -> str | None:
 
 
 def one_record(job):
-    i, gen, seed, max_steps, use_peers = job[:5]
-    with_oracle = len(job) > 5 and job[5]
+    i, gen, seed, max_steps, use_peers, with_oracle = job
     rng = np.random.default_rng(seed)
     category, effects = draw_case(rng, gen)
     lib_truth = tuple(e for e in effects if e in LIB)
@@ -689,6 +689,21 @@ def table(S, methods) -> str:
     return "\n".join(L)
 
 
+def report(S, methods, gens, results) -> str:
+    """What the bench prints before its JSON line: the table, then one line per figure beside it."""
+    L = [table(S, methods),
+         "  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
+             f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})",
+         "  true effects all among those named (extras allowed): " + ", ".join(
+             f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods),
+         final_line(S)]
+    for g in gens:
+        L.append(f"  {g}: exact set on library cases " + ", ".join(
+            f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
+            + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
+    return "\n".join(L + oracle_lines(results))
+
+
 def final_line(S) -> str:
     p = S["project"]
     med = p.get("final_over_noise_median")
@@ -701,25 +716,21 @@ def oracle_lines(results) -> list[str]:
     rows = [r for r in results if r.get("oracle") is not None and r["category"] in ("single", "pair", "triple")]
     if not rows:
         return []
+    def classes(rr):
+        return Counter(oracle_class(r) or "exact" for r in rr)
+
     L = []
     for cat in ("single", "pair", "triple", "all"):
         rr = [r for r in rows if cat == "all" or r["category"] == cat]
         if not rr:
             continue
-        c = {}
-        for r in rr:
-            k = oracle_class(r) or "exact"
-            c[k] = c.get(k, 0) + 1
+        c = classes(rr)
         L.append(f"  oracle, {cat} (n={len(rr)}): " + ", ".join(
             f"{k} {c[k]}" for k in ("exact", "selection", "equivalent", "not a stop", "beyond", "hidden", "error")
             if c.get(k)))
     for g in sorted({r["generator"] for r in rows}):
         rr = [r for r in rows if r["generator"] == g]
-        c = {}
-        for r in rr:
-            k = oracle_class(r) or "exact"
-            c[k] = c.get(k, 0) + 1
-        L.append(f"  oracle, {g} (n={len(rr)}): " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+        L.append(f"  oracle, {g} (n={len(rr)}): " + ", ".join(f"{k} {v}" for k, v in sorted(classes(rr).items())))
     return L
 
 
@@ -734,7 +745,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=6, help="longest recommendation chain followed (default 6)")
     ap.add_argument("--oracle", action="store_true",
                     help="also fit the base model and the true set on each record, and class the failures "
-                         "(hidden / beyond the library / truth not a stopping point / selection); not timed")
+                         "(hidden / beyond the library / truth not a stopping point / equivalent / selection); "
+                         "not timed")
     ap.add_argument("--summarize", metavar="FILE", default=None,
                     help="no run: summarise the records of an earlier --json FILE (or its FILE.partial, one record "
                          "per line, left by a run that was stopped)")
@@ -748,18 +760,7 @@ def main(argv=None) -> int:
         results.sort(key=lambda r: r["i"])
         methods = ["project"] + [k for k in ("sysidentpy", "pysindy") if any(k in r for r in results)]
         S = summarize(results, methods)
-        print(table(S, methods))
-        print("  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
-            f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
-        print("  true effects all among those named (extras allowed): " + ", ".join(
-            f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
-        print(final_line(S))
-        for g in sorted({r["generator"] for r in results}):
-            print(f"  {g}: exact set on library cases " + ", ".join(
-                f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
-                + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
-        for line in oracle_lines(results):
-            print(line)
+        print(report(S, methods, sorted({r["generator"] for r in results}), results))
         print(json.dumps({"bench": "diagnosis_accuracy", "meta": {"summarized": str(a.summarize),
                                                                   "n": len(results)}, "summary": S}, default=float))
         return 0
@@ -813,18 +814,7 @@ def main(argv=None) -> int:
             "wall_s": round(wall, 1), "commit": commit, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "python": platform.python_version(), "cpus": os.cpu_count(),
             "record_errors": sum(1 for r in results if "error" in r)}
-    print(table(S, methods))
-    print("  exact set where no force_delay/contact_position is injected (what a peer can express): " + ", ".join(
-        f"{m} {_fmt(S[m]['exact_expressible'])}" for m in methods) + f" (n={S['project']['n_expressible']})")
-    print("  true effects all among those named (extras allowed): " + ", ".join(
-        f"{m} {_fmt(S[m]['contains_true'])} (+{S[m]['extra_effects_mean']:.2g} extra)" for m in methods))
-    print(final_line(S))
-    for g in gens:
-        print(f"  {g}: exact set on library cases " + ", ".join(
-            f"{m} {_fmt(S[m]['by_generator'].get(g, {}).get('exact'))}" for m in methods)
-            + f" (n={S['project']['by_generator'].get(g, {}).get('n', 0)})")
-    for line in oracle_lines(results):
-        print(line)
+    print(report(S, methods, gens, results))
     print(json.dumps({"bench": "diagnosis_accuracy", "meta": meta, "summary": S}, default=float))
     if a.json:
         Path(a.json).write_text(json.dumps({"meta": meta, "summary": S, "records": results}, indent=1, default=float))

@@ -61,7 +61,7 @@ Pipeline
      (:meth:`Search.episode_shifts`; counted as one parameter per episode).
      The contact geometry is decided with the model (see ``diagnose``): for a
      soft model the other geometry, one rest position for all contacts, is
-     searched together with n on one grid (:meth:`Search.hc_rest_search`): n
+     searched together with n (:meth:`Search.hc_rest_search`): n
      and the contact points trade with each other, and refined one after the
      other they stop short of the joint optimum (a spring kept beside the
      power law can fit better with a negative stiffness: hence the plausible

@@ -364,15 +364,16 @@ class HuntCrossley(Effect):
         results = []
         rest = st.rest_position_m is not None   # one rest position chosen: it stays (searched with n if free)
         for vname, kept, reps in variants:
-            soft = soft_contact([t.name for t in kept] + ["hunt_crossley"]) and not rest
-            if rest and "contact_position" in st.free and soft_contact([t.name for t in kept] + ["hunt_crossley"]):
+            soft_law = soft_contact([t.name for t in kept] + ["hunt_crossley"])
+            soft = soft_law and not rest   # contact points refined per episode
+            if rest and "contact_position" in st.free and soft_law:
                 # the rest position was fitted to another model (a linear spring's): searched again with n
                 pts, st_v, res = _rest_and_n(s, kept, st, how[1] if fixed else None)
             else:
                 pts, st_v = s.hc_search(kept, st, how[1] if fixed else None, refine_shifts=soft)
                 res = s.cv_per_fold(lambda k: kept + [s.hc(pts[k][0])], st_v)
             n_all = float(np.clip(pts[-1][0], 0.5, 4.0))
-            term = s.hc(round(n_all, 3)) if not fixed else s.hc(float(how[1]))
+            term = s.hc(round(n_all, 3))
             model = T.Model(kept + [term])
             theta, pred = s.fit_all(model.terms, st_v)
             free = set(st.free) | ({"hunt_crossley"} if not fixed else set())
@@ -527,10 +528,10 @@ def _rest_and_n(s, kept, st, fixed_n):
     """hunt_crossley's n (or ``fixed_n``) and one rest position searched together (``Search.hc_rest_search``):
     (points per fold and all data, the state at the all-data rest position, held-out residuals with each fold's
     own n and rest position)."""
-    pts, shifts = s.hc_rest_search(kept, st, fixed_n)
+    pts, shifts = s.hc_rest_search(kept, st, fixed_n)   # a fixed n comes back in every point
     st0 = ModelState(list(st.specs), 0.0, st.force_delay_s, st.free, None)
-    hc = (lambda n: s.hc(float(fixed_n))) if fixed_n is not None else (lambda n: s.hc(round(n, 4)))
-    res = s.cv_per_fold(lambda k: kept + [hc(pts[k][0])], st0, shifts=[shifts(p[1]) for p in pts[:-1]], rest=True)
+    res = s.cv_per_fold(lambda k: kept + [s.hc(round(pts[k][0], 4))], st0, shifts=[shifts(p[1]) for p in pts[:-1]],
+                        rest=True)
     X = pts[-1][1]
     return pts, ModelState(list(st.specs), shifts(X), st.force_delay_s, st.free, X), res
 

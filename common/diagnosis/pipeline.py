@@ -324,22 +324,23 @@ def _free_depth_law_wins(dg: Search, fit, noise: float, knots: int = 6):
     # A missing preload (a force step at contact) is what a steep first ramp imitates best: where a preload
     # would itself pass the recommendation rule's bar (≥ 10 % off the error, lower in K−1 of K folds), the spline
     # is also asked to win with a preload on both sides; a library law that then fits as well is not refuted.
-    sides = [([], fit)]
+    def fold_sse(r):
+        return np.bincount(e.fold, weights=r * r, minlength=e.K)
+
+    sides = [([], fold_sse(fit.residual))]
     if "preload" not in kept:
         pf = dg.fit(ModelState(list(st.specs) + ["preload"], st.contact_shift_m, st.force_delay_s, st.free,
                                st.rest_position_m))
-        better = int(np.sum(np.bincount(e.fold, weights=pf.residual ** 2, minlength=e.K)
-                            < np.bincount(e.fold, weights=fit.residual ** 2, minlength=e.K)))
-        if pf.rms_error_N <= 0.9 * fit.rms_error_N and better >= e.K - 1:
-            sides.append((["preload"], pf))
+        s_pf = fold_sse(pf.residual)
+        if pf.rms_error_N <= 0.9 * fit.rms_error_N and int(np.sum(s_pf < sides[0][1])) >= e.K - 1:
+            sides.append((["preload"], s_pf))
     won = None
-    for extra, lib_fit in sides:
+    for extra, s_old in sides:
         A = np.hstack([e.columns(list(T.Model(specs + extra).terms), xe, xd, xdd), ramps])
         res, _, _ = e.cv(A)
         # per fold: a spline extrapolated past the depths its training folds saw can fail one fold badly, so
         # the verdict is the folds' (most of them better, the median fold's squared error ≤ 0.64× = 20 % off)
-        s_new = np.bincount(e.fold, weights=res * res, minlength=e.K)
-        s_old = np.bincount(e.fold, weights=lib_fit.residual * lib_fit.residual, minlength=e.K)
+        s_new = fold_sse(res)
         folds = int(np.sum(s_new < s_old))
         ratio = float(np.median(s_new / np.maximum(s_old, 1e-300)))
         if not (ratio <= 0.64 and folds >= e.K - 1):

@@ -494,12 +494,9 @@ class Search:
         xe0, xd, xdd = e.state_arrays(st0, where=sub, shift=shifts(0.0), rest=True)
         built: dict = {}
 
-        def hc_at(n):
-            return self.hc(float(fixed_n)) if fixed_n is not None else self.hc(round(n, 4))
-
-        def columns_at(pt):
+        def columns_at(pt):   # a fixed n is the only n of the grids
             n, X = float(pt[0]), float(pt[1])
-            terms = list(kept) + [hc_at(n)]
+            terms = list(kept) + [self.hc(round(n, 4))]
             xe = xe0 - X
             if n not in built:
                 built[n] = e.columns(terms, xe, xd, xdd)
