@@ -78,12 +78,18 @@ def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_ma
     tol = max(FORCE_RMS_TOLERANCE_N, FORCE_RMS_TOLERANCE_REL * ref["force_rms_error_N"])
     assert abs(m["force_rms_error_N"] - ref["force_rms_error_N"]) <= tol, (m["force_rms_error_N"],
                                                                            ref["force_rms_error_N"])
-    # the round trip the master measured is netem's 2 x 1 s, plus at most a few ms of stack and servo period
-    # (10 ms), plus both loops' median lateness in this run (a command waits for the slave's tick, its echo for
-    # the master's: beside CPU hogs 3-6 ms each; on an idle machine ~0)
+    # the round trip the master measured is netem's 2 x 1 s (never less: netem delivers nothing early) plus what the
+    # stack adds: four Zenoh hops, two netem forwards and the two loops' pick-up (each waits for its next 1 ms tick).
+    # The accounting itself (the slave's cmd_age_s subtracted) is exact in lock-step
+    # (tests/sim/test_cores_without_network.py); here only the delay and a bounded stack share are checked. That share
+    # is not predicted by the loops' lateness: measured (median over 2 s) 3.1 ms on an idle machine, 9.6 / 12.2 ms
+    # beside 2 / 4 CPU hogs with loops late 3.1 / 3.8 ms, and 14.7 ms on the CI machine of 12-25 with loops late
+    # only 1.4 ms. So it is held to 30 ms (twice the largest seen; still a fiftieth of the delay, and five state
+    # periods) plus both loops' median lateness in this run
     d = m["demo"]
     late_s = 1e-3 * sum((d[k] or {}).get("p50_ms") or 0.0 for k in ("master_loop", "slave_loop"))
-    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.01 + late_s, (d["rtt_s_median"], late_s)
+    why = (d["rtt_s_median"], late_s, (d.get("netem_forward_lateness") or {}).get("p50_ms"))
+    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.03 + late_s, why
     # every node recorded MCAP, one channel per key, readable
     for node, keys in (("master", ("cmd", "state", "params")), ("slave", ("cmd", "state", "params")),
                        ("netem", ("cmd", "state"))):
