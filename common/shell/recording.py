@@ -361,11 +361,16 @@ class Recorder:
             return
         t_ns = _to_ns(t_s)
         msg: dict[str, Any] = dict(extra) if extra else {}
+        msg.pop("data", None)
         msg["timestamp"] = {"sec": t_ns // _NS_PER_S, "nsec": t_ns % _NS_PER_S}
         msg["frame_id"] = frame_id
-        msg["data"] = base64.b64encode(jpeg).decode("ascii")
         msg["format"] = format
-        data = _encode(msg)
+        # the image's base64 text is JSON as it is (A-Z a-z 0-9 + / =: nothing to escape), so it is put in after
+        # the rest is encoded: run through the encoder, 60 kB of it took 0.36 ms holding the GIL (the master's
+        # vision thread, beside its 1 kHz loop), and _encode's NaN check found "NaN" in about one frame in three
+        # of random-looking text and encoded the whole message a second time
+        head = _encode(msg)
+        data = b"".join((head[:-1], b',"data":"', base64.b64encode(jpeg), b'"}'))
         self._add(topic, t_s, data, extra or {})
 
     def _add(self, topic: str, t_s: float, data: bytes, image_extra: Mapping[str, Any] | None) -> None:

@@ -190,6 +190,24 @@ def test_camera_frames_round_trip_as_foxglove_compressed_image(tmp_path):
     assert COMPRESSED_IMAGE_SCHEMA_NAME in {s.name for s in summary.schemas.values()}
 
 
+def test_a_frame_whose_base64_spells_nan_round_trips_with_the_frames_extra_fields_made_finite(tmp_path):
+    """The image's base64 text goes into the JSON as it is, after the rest is encoded (one frame in three of a
+    camera's held "NaN" somewhere in its base64, which sent the whole message through the encoder twice); the
+    NaN check still makes the frame's own fields finite, and an extra field named "data" does not replace the
+    image."""
+    jpeg = base64.b64decode("NaN" * 4 + "AAAA")   # its base64 text is "NaNNaNNaNNaNAAAA"
+    path = tmp_path / "run.mcap"
+    with Recorder(path, node="master") as rec:
+        rec.write_image(FRAME, 1.0, jpeg, "camera", extra={"err_px": float("nan"), "data": "not the image", "k": 2})
+    [r] = read_recording(path)
+    assert r.jpeg == jpeg and r.msg["data"] == jpeg
+    assert r.msg["err_px"] is None and r.msg["k"] == 2 and r.msg["format"] == "jpeg"
+    with open(path, "rb") as f:
+        [(_, _, message)] = list(make_reader(f).iter_messages(topics=[FRAME]))
+    raw = json.loads(message.data)
+    assert raw["data"] == "NaNNaNNaNNaNAAAA" and raw["err_px"] is None
+
+
 # ----------------------------------------------------------------------------
 # durability: truncation, flush interval, SIGKILL
 # ----------------------------------------------------------------------------
