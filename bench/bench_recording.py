@@ -63,3 +63,30 @@ print(json.dumps({"bench": "write_image_camera", "jpeg_bytes_median": int(np.med
                   "frames_with_NaN_in_base64": sum("NaN" in base64.b64encode(f).decode() for f in cam),
                   "frames": len(cam), "cpu_us_per_image_p50": round(cpu[len(cpu) // 2] * 1e6),
                   "cpu_us_per_image_p90": round(cpu[int(0.9 * len(cpu))] * 1e6)}))
+
+CHILD = """
+import mmap, struct, sys
+from common.shell.recording import Recorder
+with open(sys.argv[2], "r+b") as f:
+    shared = mmap.mmap(f.fileno(), 8)
+with Recorder(sys.argv[1], node="slave", clock="virtual", flush_interval_s=0.5) as rec:
+    k = 0
+    while True:
+        rec.write("teleop/r1/state", k * 1e-3, {"seq": k, "x_s_m": 1e-3 * k, "theta": [1.0, 2.0, 3.0]})
+        shared[:8] = struct.pack("<d", k * 1e-3)
+        k += 1
+"""
+losses = []
+for i in range(20):
+    d = tempfile.mkdtemp(); path = os.path.join(d, "k.mcap"); prog = os.path.join(d, "p")
+    open(prog, "wb").write(struct.pack("<d", -1.0))
+    c = subprocess.Popen([sys.executable, "-c", CHILD, path, prog])
+    at = 0.5 + 0.37 * i
+    while struct.unpack("<d", open(prog, "rb").read())[0] < at:
+        time.sleep(0.0005)
+    os.kill(c.pid, signal.SIGKILL); c.wait()
+    last = struct.unpack("<d", open(prog, "rb").read())[0]
+    losses.append(last - max(r.t_s for r in read_recording(path)))
+losses.sort()
+print(json.dumps({"bench": "sigkill", "kills": 20, "flush_interval_s": 0.5, "loss_s_min": round(losses[0], 3),
+                  "loss_s_median": round(losses[10], 3), "loss_s_max": round(losses[-1], 3)}))
