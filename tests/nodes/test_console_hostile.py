@@ -238,7 +238,7 @@ def test_a_hundred_event_stream_clients_do_not_make_the_master_loop_miss_periods
     # (tests.helpers.faults.ReferenceLoops; the busy one at least as busy as the master) is the reference
     assert ref["cpu_pct"] >= loop["cpu_pct"], (loop, ref)
     # and the master's process also runs the eight stream threads, which take the GIL to write each event: the
-    # reference loops have no such threads. Master minus the worse reference, four reruns on 12-25: -0.24 to +0.18
+    # reference loops have no such threads. Master minus the worse reference, four reruns on 12-25: -0.74 to +0.18
     # points; one fresh-clone make test the same day: +2.4 (3.68 % against 1.30 %, a noisy window of 6 s). Held,
     # as the model-change test holds its slave, to 3 points (what the stream cap guards against is a loop starved
     # by a thread per client)
