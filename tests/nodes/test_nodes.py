@@ -248,11 +248,14 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
     # delay: the others arrive 0.3 s after they were sent, to within what this machine adds
     slow = delays[~fast]
     assert slow.min() >= delay_s
-    # netem's own publish lateness (its stats: publish time minus due time, measured in this run) + 2 ms (median)
-    # and 10 ms (p99) for two loopback Zenoh hops and the test's callback
+    # netem's own publish lateness (its stats: publish time minus due time, measured in this run) + what two
+    # loopback Zenoh hops and the test's callback add: half the demo's round trip share (four hops; see
+    # test_demo_over_zenoh_...: 3.1 ms idle, 12.2 ms beside 4 hogs, 14.7 ms on CI 12-25), so 1.5-7.4 ms; a fresh
+    # clone's make test on 12-25 measured 6.9 ms here with netem's own lateness at 0.8 ms. Held to 15 ms (median)
+    # and 30 ms (p99): a twentieth and a tenth of the delay, still far under any error in the delay itself
     fl = read_json(tmp_path / "netem.json")["forward_lateness"]
-    assert np.median(slow) - delay_s < 0.002 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
-    assert np.percentile(slow, 99) - delay_s < 0.010 + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
+    assert np.median(slow) - delay_s < 0.015 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
+    assert np.percentile(slow, 99) - delay_s < 0.030 + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
     st = read_json(tmp_path / "netem.json")["shapers"]["m2s.cmd"]
     assert st["lost"] + st["delivered"] >= n and st["reordered"] > 0
 
