@@ -31,6 +31,13 @@ def robot_id(tag: str) -> str:
 DEMO_DELAY_S = 1.0
 DEMO_DURATION_S = 25.0
 
+# What the stack adds to a round trip through netem beyond its configured delays: four loopback Zenoh hops, two
+# netem forwards and the two loops' pick-up. Measured with `teleop demo --delay 1` (median round trip minus 2 s):
+# 3.1 ms on an idle machine, 9.6 / 12.2 ms beside 2 / 4 CPU hogs (loops late 3.1 / 3.8 ms), 14.7 ms on the CI
+# machine of 12-25 (loops late only 1.4 ms: the loops' lateness does not predict it). Bounded at twice the largest
+# seen; one way (two hops) is half of it.
+STACK_ROUND_TRIP_S = 0.030
+
 
 def run_demo(out: Path, robot: str) -> dict:
     """`teleop demo` on that scenario into ``out`` (a process, as a user runs it); its metrics.json."""

@@ -21,7 +21,8 @@ import pytest
 from common import wire
 from common.shell.recording import read_recording, recording_info
 from common.shell.zenoh_session import make_config
-from tests.helpers.nodes import DEMO_DELAY_S, ROOT, Proc, free_ports, processes, read_json, robot_id, wait_until
+from tests.helpers.nodes import (DEMO_DELAY_S, ROOT, STACK_ROUND_TRIP_S, Proc, free_ports, processes, read_json,
+                                 robot_id, wait_until)
 from tests.helpers.faults import loop_slack_s
 
 zenoh = pytest.importorskip("zenoh")
@@ -81,15 +82,13 @@ def test_demo_over_zenoh_at_1s_reaches_contact_identifies_the_environment_and_ma
     # the round trip the master measured is netem's 2 x 1 s (never less: netem delivers nothing early) plus what the
     # stack adds: four Zenoh hops, two netem forwards and the two loops' pick-up (each waits for its next 1 ms tick).
     # The accounting itself (the slave's cmd_age_s subtracted) is exact in lock-step
-    # (tests/sim/test_cores_without_network.py); here only the delay and a bounded stack share are checked. That share
-    # is not predicted by the loops' lateness: measured (median over 2 s) 3.1 ms on an idle machine, 9.6 / 12.2 ms
-    # beside 2 / 4 CPU hogs with loops late 3.1 / 3.8 ms, and 14.7 ms on the CI machine of 12-25 with loops late
-    # only 1.4 ms. So it is held to 30 ms (twice the largest seen; still a fiftieth of the delay, and five state
-    # periods) plus both loops' median lateness in this run
+    # (tests/sim/test_cores_without_network.py); here only the delay and a bounded stack share are checked: held to
+    # STACK_ROUND_TRIP_S (30 ms, tests/helpers/nodes.py: twice the largest measured; still a fiftieth of the delay,
+    # and five state periods) plus both loops' median lateness in this run
     d = m["demo"]
     late_s = 1e-3 * sum((d[k] or {}).get("p50_ms") or 0.0 for k in ("master_loop", "slave_loop"))
     why = (d["rtt_s_median"], late_s, (d.get("netem_forward_lateness") or {}).get("p50_ms"))
-    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + 0.03 + late_s, why
+    assert 2 * DEMO_DELAY_S <= d["rtt_s_median"] < 2 * DEMO_DELAY_S + STACK_ROUND_TRIP_S + late_s, why
     # every node recorded MCAP, one channel per key, readable
     for node, keys in (("master", ("cmd", "state", "params")), ("slave", ("cmd", "state", "params")),
                        ("netem", ("cmd", "state"))):
@@ -249,13 +248,12 @@ def test_netem_delivers_the_configured_delay_loss_and_reordering_with_real_messa
     slow = delays[~fast]
     assert slow.min() >= delay_s
     # netem's own publish lateness (its stats: publish time minus due time, measured in this run) + what two
-    # loopback Zenoh hops and the test's callback add: half the demo's round trip share (four hops; see
-    # test_demo_over_zenoh_...: 3.1 ms idle, 12.2 ms beside 4 hogs, 14.7 ms on CI 12-25), so 1.5-7.4 ms; a fresh
-    # clone's make test on 12-25 measured 6.9 ms here with netem's own lateness at 0.8 ms. Held to 15 ms (median)
-    # and 30 ms (p99): a twentieth and a tenth of the delay, still far under any error in the delay itself
+    # loopback Zenoh hops and the test's callback add: one way of STACK_ROUND_TRIP_S (tests/helpers/nodes.py), half
+    # of it, 15 ms, in the median, the whole in the p99; a fresh clone's make test on 12-25 measured 6.9 ms here
+    # with netem's own lateness at 0.8 ms. A twentieth and a tenth of the delay, far under any error in the delay
     fl = read_json(tmp_path / "netem.json")["forward_lateness"]
-    assert np.median(slow) - delay_s < 0.015 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
-    assert np.percentile(slow, 99) - delay_s < 0.030 + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
+    assert np.median(slow) - delay_s < STACK_ROUND_TRIP_S / 2 + fl["p50_ms"] * 1e-3, (np.median(slow), fl)
+    assert np.percentile(slow, 99) - delay_s < STACK_ROUND_TRIP_S + fl["p99_ms"] * 1e-3, (np.percentile(slow, 99), fl)
     st = read_json(tmp_path / "netem.json")["shapers"]["m2s.cmd"]
     assert st["lost"] + st["delivered"] >= n and st["reordered"] > 0
 
